@@ -1,0 +1,177 @@
+"""Batched extended Kalman filter steps: :func:`predict` and :func:`update`.
+
+Batch first: ``mean (B, n)``, ``cov (B, n, n)``. Every step is one code path over the batch.
+
+Predict (eq. 3, 5)::
+
+    x̄ = F x                    (F a matrix)   or   x̄ = f(x), F = ∂f/∂x   (f a callable)
+    P̄ = F P Fᵀ + Q
+
+Update (eq. 17, 18), Joseph form so the covariance stays symmetric PSD::
+
+    r = y - h(x̄)                (or ``residual(y, h(x̄))``, e.g. wrapped angles)
+    S = H P̄ Hᵀ + R               H = ∂h/∂x at x̄
+    K = P̄ Hᵀ S⁻¹                 (Cholesky solve, no inverse)
+    x = x̄ + K r
+    P = (I - K H) P̄ (I - K H)ᵀ + K R Kᵀ
+
+Masked or non-finite components drop out of that element's update only: their H rows and
+residuals are zeroed and their R rows/columns replaced by the identity, which is exactly the
+update without them (S is block diagonal in them and their gain columns vanish).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+from torch.func import jacrev, vmap
+
+from ..core import check_float, check_same_device, check_shape, symmetrize
+from ._validate import batched_matrix, check_belief, check_psd, check_vector_out
+
+__all__ = ["predict", "update", "UpdateInfo", "batched_jacobian"]
+
+BatchedFn = Callable[[Tensor], Tensor]
+
+
+def batched_jacobian(f: BatchedFn, x: Tensor) -> Tensor:
+    """Per-element Jacobians of a batched function with ``torch.func`` (vmap of jacrev).
+
+    Args:
+        f: maps (B, n) to (B, m), each row depending only on its own input row.
+        x: (B, n).
+
+    Returns:
+        (B, m, n).
+    """
+    return vmap(jacrev(lambda xi: f(xi.unsqueeze(0)).squeeze(0)))(x)
+
+
+# --------------------------------------------------------------------------------------- predict
+def predict(mean: Tensor, cov: Tensor, F: Tensor | BatchedFn, Q: Tensor,
+            *, jacobian: BatchedFn | None = None) -> tuple[Tensor, Tensor]:
+    """Propagate a belief through the process model.
+
+    Args:
+        mean: (B, n).
+        cov: (B, n, n).
+        F: (n, n) or (B, n, n) transition matrix, or a batched callable (B, n) -> (B, n).
+        Q: (n, n) or (B, n, n) process-noise covariance.
+        jacobian: for callable ``F``, an optional (B, n) -> (B, n, n) Jacobian; default
+            ``torch.func`` autodiff.
+
+    Returns:
+        ``(mean, cov)``, same shapes.
+    """
+    dims = check_belief(mean, cov)
+    Qb = batched_matrix(Q, "n n", "B n n", name="Q", dims=dims, like=mean)
+    check_psd(Qb, name="Q")
+    if callable(F) and not isinstance(F, Tensor):
+        x_new = F(mean)
+        check_vector_out(x_new, "B n", name="F(mean)", dims=dims)
+        Fm = jacobian(mean) if jacobian is not None else batched_jacobian(F, mean)
+        check_shape(Fm, "B n n", name="jacobian(mean)", dims=dims)
+        return x_new, symmetrize(Fm @ cov @ Fm.mT + Qb)
+    Fb = batched_matrix(F, "n n", "B n n", name="F", dims=dims, like=mean)
+    return _predict_impl(mean, cov, Fb, Qb)
+
+
+def _predict_impl(mean: Tensor, cov: Tensor, F: Tensor, Q: Tensor) -> tuple[Tensor, Tensor]:
+    """Trusting twin of :func:`predict` for a (B, n, n) matrix ``F``."""
+    x = (F @ mean.unsqueeze(-1)).squeeze(-1)  # (B, n)
+    P = F @ cov @ F.mT + Q  # (B, n, n)
+    return x, symmetrize(P)
+
+
+# ---------------------------------------------------------------------------------------- update
+@dataclass
+class UpdateInfo:
+    """Diagnostics of one update (filterpy's attributes, batched)."""
+
+    innovation: Tensor  # (B, m) residual, zero where not observed
+    S: Tensor  # (B, m, m) innovation covariance (identity rows where not observed)
+    gain: Tensor  # (B, n, m) Kalman gain, zero columns where not observed
+    log_likelihood: Tensor  # (B,) log N(r; 0, S) over the observed components
+    observed: Tensor  # (B, m) bool, the components that took part
+    ok: Tensor  # (B,) bool, False where S was not positive definite
+
+
+def update(mean: Tensor, cov: Tensor, y: Tensor, h: BatchedFn, R: Tensor,
+           mask: Tensor | None = None, *, jacobian: BatchedFn | Tensor | None = None,
+           residual: Callable[[Tensor, Tensor], Tensor] | None = None,
+           return_info: bool = False):
+    """Correct a belief with one observation per batch element.
+
+    Args:
+        mean: (B, n) predicted means (the point of linearisation).
+        cov: (B, n, n) predicted covariances.
+        y: (B, m) observations; NaN entries count as not observed.
+        h: batched observation function (B, n) -> (B, m).
+        R: (m, m) or (B, m, m) observation-noise covariance.
+        mask: (B, m) bool, False = not observed; default all observed.
+        jacobian: (B, n) -> (B, m, n) callable, or a (B, m, n) tensor, for an analytic
+            Jacobian; default ``torch.func`` (vmap of jacrev).
+        residual: ``(y, y_hat) -> r``, both (B, m); default ``y - y_hat``. Use it to wrap angles.
+        return_info: also return an :class:`UpdateInfo`.
+
+    Returns:
+        ``(mean, cov)``, or ``(mean, cov, info)`` with ``return_info``.
+    """
+    dims = check_belief(mean, cov)
+    check_shape(y, "B m", name="y", dims=dims)
+    check_float(y, name="y", dtype=mean.dtype)
+    check_same_device(mean, ("y", y), ("mask", mask))
+    Rb = batched_matrix(R, "m m", "B m m", name="R", dims=dims, like=mean)
+    check_psd(Rb, name="R")
+    if mask is not None:
+        check_shape(mask, "B m", name="mask", dims=dims)
+        if mask.dtype != torch.bool:
+            raise TypeError(f"mask: expected a bool tensor (False = not observed), got {mask.dtype}.")
+    y_hat = h(mean)
+    check_vector_out(y_hat, "B m", name="h(mean)", dims=dims)
+    if isinstance(jacobian, Tensor):
+        H = jacobian
+    elif jacobian is not None:
+        H = jacobian(mean)
+    else:
+        H = batched_jacobian(h, mean)
+    check_shape(H, "B m n", name="jacobian", dims=dims)
+    out = _update_impl(mean, cov, y, y_hat, H, Rb, mask, residual)
+    return out if return_info else out[:2]
+
+
+def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor, R: Tensor,
+                 mask: Tensor | None, residual=None) -> tuple[Tensor, Tensor, UpdateInfo]:
+    """Trusting twin of :func:`update`: ``H`` (B, m, n) and ``R`` (B, m, m) given."""
+    B, n = mean.shape
+    m = y.shape[-1]
+    obs = torch.isfinite(y) & torch.isfinite(y_hat) & torch.isfinite(H).all(-1)  # (B, m)
+    if mask is not None:
+        obs = obs & mask
+    y0 = torch.where(obs, y, torch.zeros_like(y))  # sanitise before the residual, not after
+    yh0 = torch.where(obs, y_hat, torch.zeros_like(y_hat))
+    r = residual(y0, yh0) if residual is not None else y0 - yh0
+    r = torch.where(obs, r, torch.zeros_like(r))  # (B, m)
+    H = torch.where(obs.unsqueeze(-1), H, torch.zeros_like(H))  # (B, m, n)
+    both = obs.unsqueeze(-1) & obs.unsqueeze(-2)  # (B, m, m)
+    eye_m = torch.eye(m, dtype=mean.dtype, device=mean.device)
+    R = torch.where(both, R, torch.zeros_like(R)) + torch.diag_embed((~obs).to(mean.dtype))
+    PHt = cov @ H.mT  # (B, n, m)
+    S = symmetrize(H @ PHt + R)  # (B, m, m)
+    L, info = torch.linalg.cholesky_ex(S)
+    ok = info == 0
+    L = torch.where(ok[:, None, None], L, eye_m)  # a failed element keeps its prediction
+    Kt = torch.cholesky_solve(PHt.mT, L)  # (B, m, n)  = S⁻¹ H P̄
+    Kt = torch.where(ok[:, None, None], Kt, torch.zeros_like(Kt))
+    K = Kt.mT  # (B, n, m)
+    x = mean + (K @ r.unsqueeze(-1)).squeeze(-1)  # (17)
+    IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
+    P = symmetrize(IKH @ cov @ IKH.mT + K @ R @ K.mT)  # (18), Joseph form
+    w = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)  # (B, m)  S⁻¹ r
+    logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    ll = -0.5 * ((r * w).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
+    return x, P, UpdateInfo(r, S, K, ll, obs, ok)

@@ -1,0 +1,183 @@
+"""Batched forward kinematics through pytorch-kinematics, with per-element shape.
+
+The model file becomes one URDF chain whose degrees of freedom are the joint angles *and* the
+shape: every link length is a prismatic joint along the finger's +y, and every palm point (a
+finger base, an outline corner) hangs off the palm through prismatic joints along the columns of
+its linear dependence on (rw, rh, rd). So each batch element has its own lengths and palm size in
+one batched pk call, and the geometric Jacobian of every point is exact for angles and shape.
+
+Convention:
+    Positions are in the palm frame (origin at the wrist), in pixels. pk's ``(L, B, 4, 4)``
+    output is turned batch-first here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytorch_kinematics as pk
+import torch
+from torch import Tensor
+
+from .layout import ParameterLayout
+from .spec import PALM_DIMS, ModelSpec
+
+__all__ = ["Kinematics"]
+
+
+@dataclass(frozen=True)
+class _Dof:
+    state_index: int
+    scale: float
+
+
+def _point_matrix(point) -> tuple[np.ndarray, np.ndarray]:
+    """A palm point ``(Linear, Linear, Linear)`` -> (C (3, 3) over PALM_DIMS, const (3,))."""
+    C = np.zeros((3, 3))
+    c = np.zeros(3)
+    for axis, (coefs, const) in enumerate(point):
+        c[axis] = const
+        for name, v in coefs:
+            C[axis, PALM_DIMS.index(name)] = v
+    return C, c
+
+
+class Kinematics:
+    """Positions of the model's points, ``(B, P, 3)``, and their Jacobians w.r.t. the state.
+
+    Points, in order: the wrist, every finger's keypoints (base, then the end of each link),
+    then both ends of every palm outline edge. ``keypoint_slice`` selects the first group.
+    """
+
+    def __init__(self, spec: ModelSpec, layout: ParameterLayout):
+        self.spec, self.layout = spec, layout
+        parts = ['<robot name="%s"><link name="palm"/>' % spec.name]
+        dofs: dict[str, _Dof] = {}
+        frames: list[str] = ["palm"]
+        names: list[str] = [spec.wrist_keypoint]
+
+        def palm_point(prefix: str, point, rpy=(0.0, 0.0, 0.0)) -> str:
+            """Emit a chain palm -> point (prismatic along palm-dim columns); return last link."""
+            C, c = _point_matrix(point)
+            parent = "palm"
+            parts.append(f'<link name="{prefix}_o"/><joint name="{prefix}_o" type="fixed">'
+                         f'<parent link="{parent}"/><child link="{prefix}_o"/>'
+                         f'<origin xyz="{c[0]} {c[1]} {c[2]}"/></joint>')
+            parent = f"{prefix}_o"
+            for d, dim in enumerate(PALM_DIMS):
+                col = C[:, d]
+                norm = float(np.linalg.norm(col))
+                if norm == 0:
+                    continue
+                jn = f"{prefix}_{dim}"
+                ax = col / norm
+                parts.append(f'<link name="{jn}"/><joint name="{jn}" type="prismatic">'
+                             f'<parent link="{parent}"/><child link="{jn}"/>'
+                             f'<axis xyz="{ax[0]} {ax[1]} {ax[2]}"/>'
+                             f'<limit lower="-1e6" upper="1e6" effort="0" velocity="0"/></joint>')
+                dofs[jn] = _Dof(layout.index(dim), norm)
+                parent = jn
+            r = [math.radians(v) for v in rpy]
+            parts.append(f'<link name="{prefix}"/><joint name="{prefix}_rot" type="fixed">'
+                         f'<parent link="{parent}"/><child link="{prefix}"/>'
+                         f'<origin xyz="0 0 0" rpy="{r[0]} {r[1]} {r[2]}"/></joint>')
+            return prefix
+
+        for f in spec.fingers:
+            parent = palm_point(f"f{f.name}_base", f.base, f.rotation)
+            frames.append(parent)
+            names.append(f.keypoints[0])
+            k = 1
+            for jt in f.joints:
+                jn = jt.name
+                parts.append(f'<link name="{jn}"/><joint name="{jn}" type="revolute">'
+                             f'<parent link="{parent}"/><child link="{jn}"/>'
+                             f'<axis xyz="{jt.axis[0]} {jt.axis[1]} {jt.axis[2]}"/>'
+                             f'<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/></joint>')
+                dofs[jn] = _Dof(layout.index(jn), 1.0)
+                parent = jn
+                if jt.link is not None:
+                    ln = jt.link.name
+                    parts.append(f'<link name="{ln}"/><joint name="{ln}" type="prismatic">'
+                                 f'<parent link="{parent}"/><child link="{ln}"/>'
+                                 f'<axis xyz="0 1 0"/>'
+                                 f'<limit lower="-1e6" upper="1e6" effort="0" velocity="0"/></joint>')
+                    dofs[ln] = _Dof(layout.index(ln), 1.0)
+                    parent = ln
+                    frames.append(ln)
+                    names.append(f.keypoints[k])
+                    k += 1
+        self.n_keypoints = len(frames)
+        self.keypoint_names = tuple(names)
+        for e in spec.palm.outline:
+            for end, point in (("start", e.start), ("end", e.end)):
+                frames.append(palm_point(f"edge_{e.name}_{end}", point))
+        parts.append("</robot>")
+        self.urdf = "".join(parts)
+        chain = pk.build_chain_from_urdf(self.urdf)
+        pk_names = chain.get_joint_parameter_names()
+        M = np.zeros((len(pk_names), layout.n))  # dof = M x
+        for i, jn in enumerate(pk_names):
+            M[i, dofs[jn].state_index] = dofs[jn].scale
+        self._M = M
+        self._frame_names = frames
+        self._chain32 = chain
+        self._cache: dict[tuple, tuple] = {}
+
+    @property
+    def keypoint_slice(self) -> slice:
+        return slice(0, self.n_keypoints)
+
+    @property
+    def n_points(self) -> int:
+        return len(self._frame_names)
+
+    def _tables(self, like: Tensor):
+        key = (like.dtype, like.device)
+        if key not in self._cache:
+            chain = pk.build_chain_from_urdf(self.urdf).to(dtype=like.dtype, device=like.device)
+            fidx = torch.tensor(chain.get_frame_indices(*self._frame_names).tolist(),
+                                device=like.device)
+            M = torch.tensor(self._M, dtype=like.dtype, device=like.device)
+            mask = chain._dof_ancestor_mask[:, fidx]  # (J, P) 1 where DOF j moves point p
+            self._cache[key] = (chain, fidx, M, mask)
+        return self._cache[key]
+
+    def points(self, x: Tensor) -> Tensor:
+        """Palm-frame positions of all points.
+
+        Args:
+            x: (B, n) states.
+
+        Returns:
+            (B, P, 3), differentiable w.r.t. ``x`` (angles and shape).
+        """
+        chain, fidx, M, _ = self._tables(x)
+        T = chain.forward_kinematics_tensor(x @ M.T)  # (L, B, 4, 4)
+        return T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
+
+    def points_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Positions and their geometric Jacobian w.r.t. the state.
+
+        Args:
+            x: (B, n).
+
+        Returns:
+            ``(p (B, P, 3), dp_dx (B, P, 3, n))``. For a revolute DOF j with world axis z_j at
+            o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
+        """
+        chain, fidx, M, mask = self._tables(x)
+        T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)  # (L, B, 4, 4)
+        p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
+        Td = T[chain._dof_frame_indices]  # (J, B, 4, 4)
+        z = (Td[..., :3, :3] @ chain.axes[:, None, :, None]).squeeze(-1).transpose(0, 1)  # (B,J,3)
+        o = Td[..., :3, 3].transpose(0, 1)  # (B, J, 3)
+        lever = p.unsqueeze(2) - o.unsqueeze(1)  # (B, P, J, 3)
+        rev = torch.linalg.cross(z.unsqueeze(1).expand_as(lever), lever, dim=-1)  # (B, P, J, 3)
+        jd = torch.where(chain._dof_is_revolute[None, None, :, None], rev,
+                         z.unsqueeze(1).expand_as(lever))
+        jd = jd * mask.T[None, :, :, None]  # (B, P, J, 3)
+        J = torch.einsum("bpjc,jn->bpcn", jd, M)  # (B, P, 3, n)
+        return p, J
