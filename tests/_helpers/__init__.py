@@ -1,0 +1,1 @@
+"""Shared helpers for the test suite (importable as ``_helpers`` because tests/ has a conftest)."""

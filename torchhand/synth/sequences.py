@@ -1,0 +1,170 @@
+"""Seeded synthetic sequences ``(B, T)`` with ground truth.
+
+Joint angles follow smooth cosines that sweep each joint's full range (so the limits are
+visited), then every frame is projected onto the model's pose constraints (alternating
+projections; a projection is continuous, so motion stays smooth). The palm rotates slowly about
+a base orientation; the wrist drifts. Observations are ``h(x)`` plus Gaussian noise.
+
+Convention:
+    Angles in radians inside tensors, degrees in arguments named ``*_deg``; frames are the time
+    unit (velocities per frame). The base orientation ``(0, 1, 0, 0)`` shows the palm to the
+    camera with the fingers pointing up the image.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..model.hand import HandModel
+from .rotation import axis_angle_to_quat, quat_mul
+
+__all__ = ["Motion", "SyntheticBatch", "synthesize_motion", "observe", "synthesize"]
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Parameters of the synthetic motion.
+
+    Attributes:
+        cycles: (lo, hi) number of full joint sweeps over the sequence, drawn per joint.
+        range_fraction: fraction of each joint range the sweep covers (1 = limit to limit).
+        rotation_deg: amplitudes of the palm's wobble about its x, y, z axes.
+        rotation_cycles: (lo, hi) cycles of the wobble over the sequence.
+        base_quat: base orientation (w, x, y, z), unit.
+        scale: weak-perspective scale ``|q|²``.
+        wrist: wrist position (px) at the start; ``wrist_drift_px`` the drift amplitude.
+    """
+
+    cycles: tuple[float, float] = (1.1, 2.0)
+    range_fraction: float = 1.0
+    rotation_deg: tuple[float, float, float] = (20.0, 25.0, 15.0)
+    rotation_cycles: tuple[float, float] = (0.3, 0.8)
+    base_quat: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.0)
+    scale: float = 1.0
+    wrist: tuple[float, float] = (160.0, 220.0)
+    wrist_drift_px: float = 10.0
+
+
+@dataclass
+class SyntheticBatch:
+    """Ground truth and observations of B sequences of T frames."""
+
+    x: Tensor  # (B, T, n) true states
+    y: Tensor  # (B, T, m) noisy observations
+    y_clean: Tensor  # (B, T, m) noise-free h(x)
+    visible: Tensor  # (B, T, C) bool, component visibility
+
+
+def _uniform(g: torch.Generator, shape, lo: float, hi: float, dtype) -> Tensor:
+    return lo + (hi - lo) * torch.rand(shape, generator=g, dtype=torch.float64).to(dtype)
+
+
+def _project_pose(model: HandModel, theta: Tensor, sweeps: int = 30) -> Tensor:
+    """Project joint angles (..., J) onto the model's pose rows (alternating projections)."""
+    cs = model.constraints
+    L = model.layout
+    A = torch.tensor(cs.A[:, L.theta], dtype=theta.dtype)  # (K, J)
+    pose_rows = (torch.tensor(cs.A).abs().sum(1) == torch.tensor(cs.A[:, L.theta]).abs().sum(1)) \
+        & (A.abs().sum(1) > 0)
+    A = A[pose_rows]
+    lo = torch.tensor(cs.lower, dtype=theta.dtype)[pose_rows]
+    hi = torch.tensor(cs.upper, dtype=theta.dtype)[pose_rows]
+    nrm = (A * A).sum(1)  # (K,)
+    for _ in range(sweeps):
+        for k in range(A.shape[0]):  # sequential by nature (Kaczmarz); batched over frames
+            v = theta @ A[k]
+            over = (v - hi[k]).clamp(min=0) - (lo[k] - v).clamp(min=0)
+            theta = theta - (over / nrm[k]).unsqueeze(-1) * A[k]
+    return theta
+
+
+def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.Generator,
+                      motion: Motion = Motion(), dtype=torch.float64) -> Tensor:
+    """True states of B smooth sequences.
+
+    Args:
+        model: the hand.
+        shape: (B, S+3) or (S+3,) link lengths and palm size (px) of each sequence's hand.
+        T: frames.
+        generator: seeds everything drawn here.
+
+    Returns:
+        (B, T, n) states; velocities are the central differences of the angles.
+    """
+    L = model.layout
+    shape = shape.to(dtype)
+    B = shape.shape[0] if shape.dim() == 2 else 1
+    shape = shape.expand(B, -1)
+    J = len(model.joint_names)
+    lo, hi = (v.to(dtype) for v in model.joint_limits())
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * motion.range_fraction
+    t = torch.arange(T, dtype=dtype)
+    f = _uniform(generator, (B, 1, J), *motion.cycles, dtype) / max(T - 1, 1)
+    ph = _uniform(generator, (B, 1, J), 0, 2 * math.pi, dtype)
+    theta = mid - half * torch.cos(2 * math.pi * f * t[None, :, None] + ph)  # (B, T, J)
+    theta = _project_pose(model, theta)
+    dtheta = torch.gradient(theta, dim=1)[0] if T > 1 else torch.zeros_like(theta)
+
+    amp = torch.tensor(motion.rotation_deg, dtype=dtype) * (math.pi / 180)
+    fr = _uniform(generator, (B, 1, 3), *motion.rotation_cycles, dtype) / max(T - 1, 1)
+    phr = _uniform(generator, (B, 1, 3), 0, 2 * math.pi, dtype)
+    rv = amp * torch.sin(2 * math.pi * fr * t[None, :, None] + phr)  # (B, T, 3)
+    base = torch.tensor(motion.base_quat, dtype=dtype)
+    q = quat_mul(base.expand(B, T, 4), axis_angle_to_quat(rv)) * math.sqrt(motion.scale)
+    fw = _uniform(generator, (B, 1, 2), 0.2, 0.6, dtype) / max(T - 1, 1)
+    phw = _uniform(generator, (B, 1, 2), 0, 2 * math.pi, dtype)
+    wrist = torch.tensor(motion.wrist, dtype=dtype) + motion.wrist_drift_px * torch.sin(
+        2 * math.pi * fw * t[None, :, None] + phw)  # (B, T, 2)
+
+    x = torch.zeros(B, T, L.n, dtype=dtype)
+    x[..., L.t] = wrist
+    x[..., L.q] = q
+    x[..., L.theta] = theta
+    x[..., L.dtheta] = dtheta
+    x[..., L.shape] = shape[:, None, :]
+    return x
+
+
+def observe(model: HandModel, x: Tensor, generator: torch.Generator, point_std: float,
+            angle_std_deg: float, rho_std: float, drop_prob: float = 0.0) -> SyntheticBatch:
+    """Noisy observations of true states.
+
+    Args:
+        x: (B, T, n) true states.
+        point_std, rho_std: noise std in px; angle_std_deg: line-angle noise std in degrees.
+        drop_prob: probability that a component is hidden in a frame (occlusion).
+
+    Returns:
+        A :class:`SyntheticBatch`; lines shorter than the model's ``min_line_px`` are hidden.
+    """
+    B, T, n = x.shape
+    obs = model.observation
+    flat = x.reshape(B * T, n)
+    y_clean = obs(flat)
+    std = torch.full((obs.m,), point_std, dtype=x.dtype)
+    std[obs.angle_rows] = math.radians(angle_std_deg)
+    line_rows = torch.arange(obs.m) >= 2 * obs.n_points
+    std[line_rows & ~obs.angle_rows] = rho_std
+    noise = torch.randn(y_clean.shape, generator=generator, dtype=torch.float64).to(x.dtype) * std
+    y = obs.residual(y_clean + noise, torch.zeros_like(y_clean))  # wraps the angle rows
+    y = torch.where(obs.angle_rows, y, y_clean + noise)
+    visible = obs.usable(flat)
+    if drop_prob > 0:
+        keep = torch.rand(visible.shape, generator=generator, dtype=torch.float64) >= drop_prob
+        visible = visible & keep
+    C = obs.n_components
+    return SyntheticBatch(x, y.reshape(B, T, -1), y_clean.reshape(B, T, -1),
+                          visible.reshape(B, T, C))
+
+
+def synthesize(model: HandModel, shape: Tensor, T: int, seed: int, *, point_std: float = 1.0,
+               angle_std_deg: float = 1.0, rho_std: float = 1.0, motion: Motion = Motion(),
+               drop_prob: float = 0.0, dtype=torch.float64) -> SyntheticBatch:
+    """Motion and observations in one call, seeded by ``seed`` (a fresh torch.Generator)."""
+    g = torch.Generator().manual_seed(seed)
+    x = synthesize_motion(model, shape, T, g, motion, dtype)
+    return observe(model, x, g, point_std, angle_std_deg, rho_std, drop_prob)

@@ -1,0 +1,8 @@
+"""The constrained EKF tracker built from the filter functions and a hand model."""
+
+from .config import TrackerConfig
+from .constrained_ekf import ConstrainedEKF, Track, initial_belief
+from .process import process_noise, transition_matrix
+
+__all__ = ["TrackerConfig", "ConstrainedEKF", "Track", "initial_belief", "transition_matrix",
+           "process_noise"]

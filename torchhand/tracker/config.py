@@ -1,0 +1,72 @@
+"""Tracker settings: noise levels, truncation, initial uncertainty. Degrees and pixels."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["TrackerConfig"]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of the constrained EKF tracker.
+
+    Observation noise (the filter's assumed std, ``V`` of eq. 4):
+    """
+
+    point_std: float = 1.0
+    """px, std of an observed keypoint coordinate."""
+    angle_std_deg: float = 1.0
+    """degrees, std of a line's angle α."""
+    rho_std: float = 1.0
+    """px, std of a line's distance ρ."""
+    translation_std: float = 2.0
+    """px per frame, random-walk std of the wrist translation."""
+    rotation_std_deg: float = 3.0
+    """degrees per frame, random-walk std of the palm rotation (about each axis)."""
+    scale_std: float = 0.002
+    """per frame, random-walk std of the relative weak-perspective scale |q|²."""
+    accel_std_deg: float = 2.0
+    """degrees per frame², white angular acceleration (digest: the type-2 knowledge)."""
+    iterations: int = 1
+    """Gauss-Newton iterations of the update (1 = the EKF; more = iterated EKF, which
+    relinearises at the corrected mean and keeps the covariance honest when the prior is
+    wide)."""
+    truncate: bool = True
+    """Cut the predicted density by the model's constraints (False: the plain EKF)."""
+    skip_above: float = 3.0
+    """Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule)."""
+    min_line_px: float = 4.0
+    """Lines whose predicted segment is shorter than this are not used (no direction)."""
+    init_translation_std: float = 3.0
+    """px, initial std of the wrist."""
+    init_quat_std: float = 0.01
+    """initial std of each quaternion component."""
+    init_angle_std_deg: float = 10.0
+    """degrees, initial std of each joint angle."""
+    init_velocity_std_deg: float = 3.0
+    """degrees per frame, initial std of each joint velocity."""
+    init_length_std: float = 6.0
+    """px, initial std of each link length (the rough shape's uncertainty)."""
+    init_palm_std: float = 6.0
+    """px, initial std of each palm dimension."""
+    init_size_std: float = 0.0
+    """relative std of a common size factor shared by all lengths and palm dimensions
+    (people differ first in overall size: a large hand has long fingers *and* a wide palm).
+    It adds ``(σ_size r̄)(σ_size r̄)ᵀ`` to the initial shape covariance."""
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type in ("float", float) and not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"TrackerConfig.{f.name}: expected a number >= 0, got {v!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise ValueError(f"TrackerConfig.iterations: expected an int >= 1, got "
+                             f"{self.iterations!r}")
+        if not self.skip_above > 0:
+            raise ValueError(f"TrackerConfig.skip_above: expected > 0, got {self.skip_above!r}")
+
+    @property
+    def angle_std(self) -> float:
+        return math.radians(self.angle_std_deg)

@@ -1,0 +1,167 @@
+"""The constrained EKF tracker of digest §4.2: predict -> truncate -> update, batched.
+
+One step for a batch of B sequences::
+
+    (x̄, P̄) = predict(x, P)                   eq. 3, 5
+    (x̄, P̄) = truncate(x̄, P̄; lower <= A x <= upper)   eqs. 19-27, rows in model order
+    (x, P)  = update(x̄, P̄, y_t)              eqs. 17-18, h linearised at the truncated mean
+
+With ``config.truncate = False`` the same code is the plain EKF.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..core import check_shape
+from ..filter.ekf import _predict_impl, _update_impl
+from ..filter.truncation import _truncate_impl
+from ..model.hand import HandModel
+from .config import TrackerConfig
+from .process import process_noise, quaternion_noise, transition_matrix
+
+__all__ = ["ConstrainedEKF", "Track", "initial_belief"]
+
+
+@dataclass
+class Track:
+    """Filtered estimates of B sequences over T frames."""
+
+    mean: Tensor  # (B, T, n)
+    cov: Tensor  # (B, T, n, n)
+    log_likelihood: Tensor  # (B, T) of each frame's observation under the prediction
+
+    @property
+    def std(self) -> Tensor:
+        """(B, T, n) marginal standard deviations."""
+        return self.cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt()
+
+
+def initial_belief(model: HandModel, pose: Tensor, shape: Tensor, cfg: TrackerConfig
+                   ) -> tuple[Tensor, Tensor]:
+    """A diagonal initial belief from a rough pose and a rough shape.
+
+    Args:
+        pose: (B, 6 + 2J) translation, quaternion, angles (rad), velocities (rad/frame).
+        shape: (B, S + 3) or (S + 3,) link lengths and palm size, px.
+
+    Returns:
+        ``(mean (B, n), cov (B, n, n))`` with the ``init_*`` stds of ``cfg``.
+    """
+    L = model.layout
+    B = pose.shape[0]
+    mean = torch.cat([pose, shape.to(pose).expand(B, -1)], -1)
+    std = pose.new_zeros(L.n)
+    std[L.t] = cfg.init_translation_std
+    std[L.q] = cfg.init_quat_std
+    std[L.theta] = math.radians(cfg.init_angle_std_deg)
+    std[L.dtheta] = math.radians(cfg.init_velocity_std_deg)
+    std[L.r] = cfg.init_length_std
+    std[L.palm] = cfg.init_palm_std
+    cov = torch.diag_embed(std**2).expand(B, -1, -1).clone()
+    size = cfg.init_size_std * mean[:, L.shape]  # (B, S + 3) common-size direction
+    cov[:, L.shape, L.shape] += size.unsqueeze(-1) * size.unsqueeze(-2)
+    return mean, cov
+
+
+class ConstrainedEKF:
+    """Tracks pose and shape of B sequences at once with the model's constraints.
+
+    Args:
+        model: the hand (layout, constraints, observation model).
+        config: noise levels and truncation settings.
+    """
+
+    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig()):
+        self.model, self.config = model, config
+        self._consts: dict = {}
+
+    def _tensors(self, like: Tensor):
+        key = (like.dtype, like.device)
+        if key not in self._consts:
+            L, cfg, obs = self.model.layout, self.config, self.model.observation
+            kw = dict(dtype=like.dtype, device=like.device)
+            F = transition_matrix(L, **kw)
+            Q = process_noise(L, cfg, **kw)
+            A, upper, lower = self.model.constraints.tensors(like)
+            r = torch.full((obs.m,), cfg.point_std, **kw)
+            r[obs.angle_rows] = cfg.angle_std
+            lines = torch.arange(obs.m) >= 2 * obs.n_points
+            r[lines & ~obs.angle_rows] = cfg.rho_std
+            self._consts[key] = (F, Q, A, upper, lower, torch.diag(r**2))
+        return self._consts[key]
+
+    def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
+             predict: bool = True) -> tuple[Tensor, Tensor, Tensor]:
+        """One frame for the batch.
+
+        Args:
+            mean: (B, n); cov: (B, n, n) the previous posterior (or the prior with
+                ``predict=False``).
+            y: (B, m) observations (NaN = not observed).
+            visible: (B, C) bool component visibility, or None.
+
+        Returns:
+            ``(mean, cov, log_likelihood (B,))``.
+        """
+        F, Q, A, upper, lower, R = self._tensors(mean)
+        B = mean.shape[0]
+        if predict:
+            Qb = Q.expand(B, -1, -1).clone()
+            qs = self.model.layout.q
+            Qb[:, qs, qs] = quaternion_noise(mean[:, qs], self.config)
+            mean, cov = _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
+        if self.config.truncate and A.shape[0]:
+            mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
+                                       lower.expand(B, -1), self.config.skip_above)
+        obs = self.model.observation
+        prior_mean, prior_cov, x_lin = mean, cov, mean
+        for _ in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
+            y_hat, H, ell = obs.value_and_jacobian(x_lin)
+            if _ == 0:  # which lines have a direction is decided once, at the prediction
+                use = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool,
+                                            device=mean.device),
+                                 ell >= self.config.min_line_px], -1)  # (B, C)
+                if visible is not None:
+                    use = use & visible
+                rows = obs.rows(use)
+            # h linearised at x_lin, evaluated at the prior mean: h(x_lin) + H (x̄ - x_lin)
+            y_lin = y_hat + (H @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
+            x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H,
+                                            R.expand(B, -1, -1), rows, obs.residual)
+        return x_lin, cov, info.log_likelihood
+
+    def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
+            keep_cov: bool = True) -> Track:
+        """Filter whole sequences.
+
+        Args:
+            y: (B, T, m) observations.
+            mean0: (B, n), cov0: (B, n, n) belief before the first frame.
+            visible: (B, T, C) bool or None.
+            keep_cov: store every frame's covariance (else only its diagonal).
+
+        Returns:
+            A :class:`Track`.
+        """
+        obs = self.model.observation
+        dims = check_shape(y, "B T m", name="y", dims={"m": obs.m})
+        check_shape(mean0, "B n", name="mean0", dims={"B": dims["B"], "n": self.model.n})
+        check_shape(cov0, "B n n", name="cov0", dims={"B": dims["B"], "n": self.model.n})
+        if visible is not None:
+            check_shape(visible, "B T C", name="visible",
+                        dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
+        y = y.to(mean0.dtype)
+        means, covs, lls = [], [], []
+        mean, cov = mean0, cov0
+        for t in range(dims["T"]):
+            mean, cov, ll = self.step(mean, cov, y[:, t], None if visible is None else visible[:, t],
+                                      predict=t > 0)
+            means.append(mean)
+            covs.append(cov if keep_cov else torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1)))
+            lls.append(ll)
+        return Track(torch.stack(means, 1), torch.stack(covs, 1), torch.stack(lls, 1))
