@@ -152,24 +152,9 @@ def test_jacobian_matches_central_differences(name, kind, scale):
 
 
 # ------------------------------------------------------------------------------ torch agreement
-# pytorch_kinematics parses a URDF origin's rpy in float32 (urdf._convert_transform), so a finger
-# frame with a non-zero ``rotation`` (five_finger's thumb) is only float32-accurate on the torch
-# side (~1e-5 px). Points and rows of such fingers are compared loosely; everything else at 1e-9.
-def _rotated_rows(hand: NumpyHand) -> tuple[np.ndarray, np.ndarray]:
-    """(P,) points and (m,) rows of h that depend on a finger frame with a non-zero rotation."""
-    pts = np.zeros(hand.n_points, dtype=bool)
-    k = 1
-    for f in hand.spec.fingers:
-        n_pts = 1 + sum(jt.link is not None for jt in f.joints)
-        pts[k + 1:k + n_pts] = any(f.rotation)  # the base itself sits before the rotation
-        k += n_pts
-    s0, s1 = hand.segments
-    lines = pts[s0] | pts[s1]
-    rows = np.concatenate([np.repeat(pts[: hand.n_keypoints], 2), np.repeat(lines, 2)])
-    return pts, rows
-
-
-def _compare_with_torch(name, kind, scale, cache, loose_rotated: bool):
+# Everything at 1e-9, the thumb's rotated frame included: torchhand.model.kinematics restores the
+# float64 origins and axes that pytorch_kinematics' URDF parser rounds to float32.
+def _compare_with_torch(name, kind, scale, cache):
     hand = numpy_hand(name, kind, scale)
     key = (name, kind, scale)
     if key not in cache:
@@ -185,19 +170,14 @@ def _compare_with_torch(name, kind, scale, cache, loose_rotated: bool):
         P_t = model.kinematics.points(xt).numpy()
         h_t = model.observation(xt).numpy()
         H_t = model.observation.jacobian(xt).numpy()
-    rot_pts, rot_rows = _rotated_rows(hand) if loose_rotated else (
-        np.zeros(hand.n_points, bool), np.zeros(hand.m, bool))
     for b, x in enumerate(X):
         p, (h, H) = hand.points(x), hand.h_and_H(x)
         dh = hand.residual(h_t[b], h)
         # values ~1e2 px, Jacobian entries up to ~1e2: 1e-9 absolute is ~1e-11 relative
         atol_H = 1e-9 * max(1.0, np.abs(H).max() / 100)
-        np.testing.assert_allclose(p[~rot_pts], P_t[b][~rot_pts], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(dh[~rot_rows], 0.0, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(H[~rot_rows], H_t[b][~rot_rows], rtol=0, atol=atol_H)
-        np.testing.assert_allclose(p[rot_pts], P_t[b][rot_pts], rtol=0, atol=1e-4)
-        np.testing.assert_allclose(dh[rot_rows], 0.0, rtol=0, atol=1e-4)
-        np.testing.assert_allclose(H[rot_rows], H_t[b][rot_rows], rtol=0, atol=1e-3)
+        np.testing.assert_allclose(p, P_t[b], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(dh, 0.0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(H, H_t[b], rtol=0, atol=atol_H)
 
 
 @pytest.fixture(scope="module")
@@ -207,10 +187,4 @@ def torch_models():
 
 @pytest.mark.parametrize("kind,scale", CAMERAS)
 def test_agrees_with_torch(name, kind, scale, torch_models):
-    _compare_with_torch(name, kind, scale, torch_models, loose_rotated=True)
-
-
-@pytest.mark.xfail(strict=True, reason="torch side: pytorch_kinematics builds URDF rpy origins in "
-                                       "float32, so five_finger's thumb is off by ~1e-5 px")
-def test_agrees_with_torch_rotated_finger_exactly(torch_models):
-    _compare_with_torch("five_finger", "weak_perspective", 1.0, torch_models, loose_rotated=False)
+    _compare_with_torch(name, kind, scale, torch_models)

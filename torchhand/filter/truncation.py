@@ -103,7 +103,12 @@ def truncate(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tensor | No
 
 def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tensor,
                    skip_above: float = math.inf) -> tuple[Tensor, Tensor]:
-    """Trusting twin of :func:`truncate`; ``A`` (B, K, n), ``b``/``lower`` (B, K) already batched."""
+    """Trusting twin of :func:`truncate`; ``A`` (B, K, n), ``b``/``lower`` (B, K) already batched.
+
+    The loop over rows is sequential by definition (each cut sees the previous ones); a row
+    that no batch element needs is skipped whole, which on a tracked hand is most shape rows
+    once the shape has settled.
+    """
     B, n = mean.shape
     K = A.shape[1]
     if K == 0:
@@ -114,6 +119,7 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
     d = (A @ mean.unsqueeze(-1)).squeeze(-1)  # (B, K)  a_kᵀ q
     tiny = (torch.finfo(mean.dtype).eps * 1e2) * G.diagonal(dim1=-2, dim2=-1).abs()  # (B, K)
     rows, betas, gammas = [], [], []
+    zero = mean.new_zeros(B)
     for k in range(K):
         g = G[:, k, :]  # (B, K)  row k of the current A Q Aᵀ
         var = g[:, k]  # (B,)  s² = a_kᵀ Q_{k-1} a_k
@@ -121,13 +127,17 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
         s = torch.where(ok, var, torch.ones_like(var)).sqrt()
         zu = (b[:, k] - d[:, k]) / s  # (22)
         zl = (lower[:, k] - d[:, k]) / s
+        cut = ok & ((zu <= skip_above) | (-zl <= skip_above))  # the skip rule, two-sided
+        rows.append(g)
+        if not bool(cut.any()):  # no element needs this row: an exact no-op, so skip the work
+            betas.append(zero)
+            gammas.append(zero)
+            continue
         mu, sig2 = truncnorm_moments(zl, zu)  # (23)-(25), interval form
-        cut = ok & ~((zu > skip_above) & (-zl > skip_above)) & ~(torch.isinf(zl) & torch.isinf(zu))
-        beta = torch.where(cut, (1.0 - sig2) / s**2, torch.zeros_like(s))  # (B,)
-        gamma = torch.where(cut, mu / s, torch.zeros_like(s))  # (B,)
+        beta = torch.where(cut, (1.0 - sig2) / var.clamp(min=tiny[:, k]), zero)  # (B,)
+        gamma = torch.where(cut, mu / s, zero)  # (B,)
         G = G - beta[:, None, None] * (g.unsqueeze(-1) * g.unsqueeze(-2))  # (B, K, K)
         d = d + gamma[:, None] * g
-        rows.append(g)
         betas.append(beta)
         gammas.append(gamma)
     Gs = torch.stack(rows, 1)  # (B, K, K)  Gs[j, k] = a_kᵀ u_j

@@ -113,7 +113,9 @@ def _check_feasible(cs: ConstraintSet, layout: ParameterLayout, sweeps: int = 50
                     new_lo = -np.inf
                 if np.isnan(new_hi):
                     new_hi = np.inf
-                tol = 1e-9 * max(1.0, abs(new_lo), abs(new_hi))
+                # relative tolerance from the finite bounds only (an infinite one made it inf,
+                # so a one-sided row never tightened anything)
+                tol = 1e-9 * max([1.0] + [abs(v) for v in (new_lo, new_hi) if np.isfinite(v)])
                 if new_lo > low[i] + tol:
                     low[i], changed = new_lo, True
                 if new_hi < up[i] - tol:

@@ -44,6 +44,22 @@ def _point_matrix(point) -> tuple[np.ndarray, np.ndarray]:
     return C, c
 
 
+def _homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """URDF fixed-axis roll-pitch-yaw: Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
 class Kinematics:
     """Positions of the model's points, ``(B, P, 3)``, and their Jacobians w.r.t. the state.
 
@@ -55,6 +71,9 @@ class Kinematics:
         self.spec, self.layout = spec, layout
         parts = ['<robot name="%s"><link name="palm"/>' % spec.name]
         dofs: dict[str, _Dof] = {}
+        # pk parses URDF numbers in float32; keep exact float64 copies to restore (see _tables)
+        offsets: dict[str, np.ndarray] = {}
+        axes: dict[str, np.ndarray] = {}
         frames: list[str] = ["palm"]
         names: list[str] = [spec.wrist_keypoint]
 
@@ -65,6 +84,7 @@ class Kinematics:
             parts.append(f'<link name="{prefix}_o"/><joint name="{prefix}_o" type="fixed">'
                          f'<parent link="{parent}"/><child link="{prefix}_o"/>'
                          f'<origin xyz="{c[0]} {c[1]} {c[2]}"/></joint>')
+            offsets[f"{prefix}_o"] = _homogeneous(np.eye(3), c)
             parent = f"{prefix}_o"
             for d, dim in enumerate(PALM_DIMS):
                 col = C[:, d]
@@ -78,11 +98,13 @@ class Kinematics:
                              f'<axis xyz="{ax[0]} {ax[1]} {ax[2]}"/>'
                              f'<limit lower="-1e6" upper="1e6" effort="0" velocity="0"/></joint>')
                 dofs[jn] = _Dof(layout.index(dim), norm)
+                axes[jn] = ax
                 parent = jn
             r = [math.radians(v) for v in rpy]
             parts.append(f'<link name="{prefix}"/><joint name="{prefix}_rot" type="fixed">'
                          f'<parent link="{parent}"/><child link="{prefix}"/>'
                          f'<origin xyz="0 0 0" rpy="{r[0]} {r[1]} {r[2]}"/></joint>')
+            offsets[prefix] = _homogeneous(_rpy(*r), np.zeros(3))
             return prefix
 
         for f in spec.fingers:
@@ -97,6 +119,7 @@ class Kinematics:
                              f'<axis xyz="{jt.axis[0]} {jt.axis[1]} {jt.axis[2]}"/>'
                              f'<limit lower="-1e3" upper="1e3" effort="0" velocity="0"/></joint>')
                 dofs[jn] = _Dof(layout.index(jn), 1.0)
+                axes[jn] = np.asarray(jt.axis, dtype=float) / np.linalg.norm(jt.axis)
                 parent = jn
                 if jt.link is not None:
                     ln = jt.link.name
@@ -105,6 +128,7 @@ class Kinematics:
                                  f'<axis xyz="0 1 0"/>'
                                  f'<limit lower="-1e6" upper="1e6" effort="0" velocity="0"/></joint>')
                     dofs[ln] = _Dof(layout.index(ln), 1.0)
+                    axes[ln] = np.array([0.0, 1.0, 0.0])
                     parent = ln
                     frames.append(ln)
                     names.append(f.keypoints[k])
@@ -122,6 +146,8 @@ class Kinematics:
         for i, jn in enumerate(pk_names):
             M[i, dofs[jn].state_index] = dofs[jn].scale
         self._M = M
+        self._axes = np.stack([axes[jn] for jn in pk_names])  # (J, 3) exact
+        self._offsets = offsets
         self._frame_names = frames
         self._chain32 = chain
         self._cache: dict[tuple, tuple] = {}
@@ -138,6 +164,13 @@ class Kinematics:
         key = (like.dtype, like.device)
         if key not in self._cache:
             chain = pk.build_chain_from_urdf(self.urdf).to(dtype=like.dtype, device=like.device)
+            # pk rounds URDF origins and axes to float32 before any .to(): restore exact values
+            kw = dict(dtype=like.dtype, device=like.device)
+            chain.axes = torch.tensor(self._axes, **kw)
+            so = chain._static_offsets.clone()
+            for name, T in self._offsets.items():
+                so[chain.frame_to_idx[name]] = torch.tensor(T, **kw)
+            chain._static_offsets = so
             fidx = torch.tensor(chain.get_frame_indices(*self._frame_names).tolist(),
                                 device=like.device)
             M = torch.tensor(self._M, dtype=like.dtype, device=like.device)

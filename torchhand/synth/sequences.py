@@ -2,8 +2,11 @@
 
 Joint angles follow smooth cosines that sweep each joint's full range (so the limits are
 visited), then every frame is projected onto the model's pose constraints (alternating
-projections; a projection is continuous, so motion stays smooth). The palm rotates slowly about
-a base orientation; the wrist drifts. Observations are ``h(x)`` plus Gaussian noise.
+projections). A projection is continuous but has kinks where it starts to bite, so the result is
+smoothed over time with a Gaussian kernel: the constraints are convex, so an average of feasible
+poses stays feasible, and the motion becomes smooth (the sweeps then come within about a degree
+of the limits instead of touching them). The palm rotates slowly about a base orientation; the
+wrist drifts. Observations are ``h(x)`` plus Gaussian noise.
 
 Convention:
     Angles in radians inside tensors, degrees in arguments named ``*_deg``; frames are the time
@@ -37,6 +40,7 @@ class Motion:
         base_quat: base orientation (w, x, y, z), unit.
         scale: weak-perspective scale ``|q|²``.
         wrist: wrist position (px) at the start; ``wrist_drift_px`` the drift amplitude.
+        smoothing_frames: std (frames) of the Gaussian that smooths the projected angles.
     """
 
     cycles: tuple[float, float] = (1.1, 2.0)
@@ -47,6 +51,7 @@ class Motion:
     scale: float = 1.0
     wrist: tuple[float, float] = (160.0, 220.0)
     wrist_drift_px: float = 10.0
+    smoothing_frames: float = 2.0
 
 
 @dataclass
@@ -82,6 +87,20 @@ def _project_pose(model: HandModel, theta: Tensor, sweeps: int = 30) -> Tensor:
     return theta
 
 
+def _smooth_time(x: Tensor, sigma: float) -> Tensor:
+    """Gaussian smoothing of (B, T, D) along T with edge replication; weights sum to 1."""
+    if sigma <= 0 or x.shape[1] < 2:
+        return x
+    r = int(math.ceil(3 * sigma))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=x.dtype) / sigma) ** 2)
+    k = k / k.sum()
+    B, T, D = x.shape
+    xp = torch.cat([x[:, :1].expand(B, r, D), x, x[:, -1:].expand(B, r, D)], 1)  # (B, T+2r, D)
+    xp = xp.permute(0, 2, 1).reshape(B * D, 1, -1)
+    out = torch.nn.functional.conv1d(xp, k.view(1, 1, -1))
+    return out.reshape(B, D, T).permute(0, 2, 1)
+
+
 def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.Generator,
                       motion: Motion = Motion(), dtype=torch.float64) -> Tensor:
     """True states of B smooth sequences.
@@ -106,7 +125,7 @@ def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.
     f = _uniform(generator, (B, 1, J), *motion.cycles, dtype) / max(T - 1, 1)
     ph = _uniform(generator, (B, 1, J), 0, 2 * math.pi, dtype)
     theta = mid - half * torch.cos(2 * math.pi * f * t[None, :, None] + ph)  # (B, T, J)
-    theta = _project_pose(model, theta)
+    theta = _smooth_time(_project_pose(model, theta), motion.smoothing_frames)
     dtheta = torch.gradient(theta, dim=1)[0] if T > 1 else torch.zeros_like(theta)
 
     amp = torch.tensor(motion.rotation_deg, dtype=dtype) * (math.pi / 180)
