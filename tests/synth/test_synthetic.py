@@ -1,0 +1,211 @@
+"""Synthetic sequences: seeding, feasibility of the truth, joint sweeps, noise levels, velocities."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.testing import assert_close
+
+import torchhand
+from torchhand.synth import Motion, synthesize
+
+F64 = torch.float64
+MODELS = ("two_finger", "five_finger")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+_CACHE: dict = {}
+
+
+def model(name: str):
+    if name not in _CACHE:
+        _CACHE[name] = torchhand.load_model(name)
+    return _CACHE[name]
+
+
+def shapes(m, B: int) -> torch.Tensor:
+    """(B, S + 3) feasible shapes: the rough shape scaled by a few percent (ranges permitting)."""
+    s = m.rough_shape() * torch.linspace(0.97, 1.03, B, dtype=F64)[:, None]
+    x = torch.zeros(B, m.n, dtype=F64)
+    x[:, m.layout.shape] = s
+    assert m.constraints.violation(x.numpy()).max() <= 1e-12
+    return s
+
+
+def coupled_joints(m) -> set[str]:
+    """Joints that appear in a constraint row together with another parameter."""
+    out = set()
+    for a in m.constraints.A:
+        nz = np.flatnonzero(a)
+        if len(nz) > 1:
+            out |= {m.layout.names[i] for i in nz}
+    return out & set(m.joint_names)
+
+
+# -------------------------------------------------------------------------------- seeding
+@pytest.mark.parametrize("name", MODELS)
+def test_same_seed_same_tensors_different_seed_different(name):
+    m = model(name)
+    s = shapes(m, 2)
+    a = synthesize(m, s, 12, seed=7, drop_prob=0.2)
+    b = synthesize(m, s, 12, seed=7, drop_prob=0.2)
+    c = synthesize(m, s, 12, seed=8, drop_prob=0.2)
+    for f in ("x", "y", "y_clean", "visible"):
+        assert torch.equal(getattr(a, f), getattr(b, f)), f
+    assert not torch.allclose(a.x, c.x)
+    assert not torch.allclose(a.y, c.y)
+    assert not torch.equal(a.visible, c.visible)
+    # the global RNG plays no part
+    torch.manual_seed(123)
+    d = synthesize(m, s, 12, seed=7, drop_prob=0.2)
+    assert torch.equal(d.y, a.y)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_shapes_dtypes_and_clean_observation(name):
+    m = model(name)
+    L = m.layout
+    s = shapes(m, 3)
+    b = synthesize(m, s, 9, seed=1)
+    C = m.observation.n_components
+    assert b.x.shape == (3, 9, m.n) and b.y.shape == b.y_clean.shape == (3, 9, m.observation.m)
+    assert b.visible.shape == (3, 9, C) and b.visible.dtype == torch.bool
+    assert b.x.dtype == b.y.dtype == F64
+    assert_close(b.x[..., L.shape], s[:, None].expand(3, 9, -1), rtol=0, atol=0)  # constant shape
+    flat = b.x.reshape(-1, m.n)
+    assert_close(b.y_clean.reshape(-1, m.observation.m), m.observation(flat), rtol=0, atol=1e-12)
+    assert torch.equal(b.visible.reshape(-1, C), m.observation.usable(flat))
+    assert_close((b.x[..., L.q] ** 2).sum(-1), torch.ones(3, 9, dtype=F64), rtol=0, atol=1e-12)
+    b32 = synthesize(m, s, 9, seed=1, dtype=torch.float32)
+    assert b32.x.dtype == b32.y.dtype == torch.float32
+    assert_close(b32.x.double(), b.x, rtol=1e-5, atol=1e-4)
+
+
+def test_motion_scale_sets_quaternion_norm():
+    m = model("two_finger")
+    b = synthesize(m, shapes(m, 2), 5, seed=0, motion=Motion(scale=2.25))
+    assert_close((b.x[..., m.layout.q] ** 2).sum(-1), torch.full((2, 5), 2.25, dtype=F64),
+                 rtol=0, atol=1e-12)
+
+
+def test_drop_prob_hides_about_that_fraction():
+    m = model("five_finger")
+    b0 = synthesize(m, shapes(m, 4), 40, seed=3)
+    b = synthesize(m, shapes(m, 4), 40, seed=3, drop_prob=0.3)
+    assert not (b.visible & ~b0.visible).any()  # occlusion only ever hides more
+    frac = 1 - b.visible[b0.visible].double().mean().item()
+    assert abs(frac - 0.3) < 0.03  # ~12000 draws: std of the fraction ~0.004
+
+
+# ------------------------------------------------------------------------------ the truth
+@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_truth_satisfies_every_constraint(name, seed):
+    m = model(name)
+    b = synthesize(m, shapes(m, 4), 55, seed=seed)
+    v = m.constraints.violation(b.x.numpy())  # (B, T, K)
+    assert v.shape == (4, 55, m.constraints.K)
+    assert v.max() <= 1e-9
+
+
+def _limit_gaps_deg(m, seed):
+    b = synthesize(m, shapes(m, 4), 55, seed=seed)
+    th = b.x[..., m.layout.theta]  # (B, T, J)
+    lo, hi = m.joint_limits()
+    return (torch.rad2deg(th.amin(1) - lo), torch.rad2deg(hi - th.amax(1)))  # (B, J) each
+
+
+def _half_ranges_deg(m) -> torch.Tensor:
+    lo, hi = m.joint_limits()
+    return torch.rad2deg(0.5 * (hi - lo))
+
+
+@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_free_joints_sweep_near_both_limits(name, seed):
+    """Joints in no relation with another joint come within a few degrees of both limits.
+
+    Each sweeps its range with a cosine of at most ``Motion.cycles[1]`` cycles over T - 1
+    frames; the Gaussian time smoothing (std ``smoothing_frames``) shrinks a cosine of f cycles
+    per frame by the factor exp(-2π²σ²f²), so a joint may stop short of a limit by
+    half_range (1 - exp(-2π²σ²f²)) (about 5° for a 100° range at 2 cycles in 55 frames) plus
+    a fraction of a degree of sampling.
+    """
+    m = model(name)
+    below, above = _limit_gaps_deg(m, seed)
+    free = [j for j, nm in enumerate(m.joint_names) if nm not in coupled_joints(m)]
+    assert len(free) >= 2
+    mo = Motion()
+    f = mo.cycles[1] / 54
+    bound = _half_ranges_deg(m) * (1 - math.exp(-2 * math.pi**2 * mo.smoothing_frames**2 * f**2)) + 1.0
+    assert (below[:, free] >= -1e-9).all() and (above[:, free] >= -1e-9).all()
+    assert (below[:, free] <= bound[free]).all(), (below[:, free], bound[free])
+    assert (above[:, free] <= bound[free]).all(), (above[:, free], bound[free])
+    if name == "two_finger":  # the abductions span 20°: within a degree or two
+        assert (below[:, free] < 2.0).all() and (above[:, free] < 2.0).all()
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "synth bug: joints coupled by a relation (|theta12 - theta13| <= 10, |theta11 - theta21| <= 35,"
+    " ...) get independent cosine phases, so the pose projection averages them and they miss "
+    "their limits by up to ~35 degrees, despite the module docstring's 'limits are visited'"))
+@pytest.mark.parametrize("name", MODELS)
+def test_coupled_joints_sweep_near_both_limits(name):
+    m = model(name)
+    below, above = _limit_gaps_deg(m, 0)
+    cj = [j for j, nm in enumerate(m.joint_names) if nm in coupled_joints(m)]
+    assert (below[:, cj] < 3.0).all() and (above[:, cj] < 3.0).all()
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_velocities_are_finite_differences_of_the_angles(name):
+    m = model(name)
+    L = m.layout
+    b = synthesize(m, shapes(m, 3), 20, seed=5)
+    th, dth = b.x[..., L.theta], b.x[..., L.dtheta]
+    assert_close(dth[:, 1:-1], 0.5 * (th[:, 2:] - th[:, :-2]), rtol=0, atol=1e-14)
+    assert_close(dth[:, 0], th[:, 1] - th[:, 0], rtol=0, atol=1e-14)
+    assert_close(dth[:, -1], th[:, -1] - th[:, -2], rtol=0, atol=1e-14)
+    # a free joint's speed is at most that of its cosine sweep: half range * 2π * cycles/(T-1)
+    free = [j for j, nm in enumerate(m.joint_names) if nm not in coupled_joints(m)]
+    lo, hi = m.joint_limits()
+    vmax = 0.5 * (hi - lo) * 2 * math.pi * Motion().cycles[1] / 19
+    assert (dth[..., free].abs() <= vmax[free] * (1 + 1e-9)).all()
+    assert dth.abs().max() > math.radians(1.0)  # and the angles do move
+
+
+# ---------------------------------------------------------------------------------- noise
+@pytest.mark.parametrize("name", MODELS)
+def test_noise_std_matches_the_request(name):
+    m = model(name)
+    obs = m.observation
+    point_std, angle_std_deg, rho_std = 2.0, 3.0, 1.5
+    b = synthesize(m, shapes(m, 4), 55, seed=9, point_std=point_std,
+                   angle_std_deg=angle_std_deg, rho_std=rho_std)
+    e = obs.residual(b.y.reshape(-1, obs.m), b.y_clean.reshape(-1, obs.m))  # α wrapped
+    pts = torch.arange(obs.m) < 2 * obs.n_points
+    ang = obs.angle_rows
+    rho = ~pts & ~ang
+    for rows, want in ((pts, point_std), (ang, math.radians(angle_std_deg)), (rho, rho_std)):
+        r = e[:, rows]
+        assert abs(r.std().item() / want - 1) < 0.1, (r.std().item(), want)
+        assert abs(r.mean().item()) < 4 * want / math.sqrt(r.numel())
+    # observed angles are wrapped into (-π, π]
+    ya = b.y.reshape(-1, obs.m)[:, ang]
+    assert (ya > -math.pi).all() and (ya <= math.pi).all()
+
+
+def test_zero_noise_gives_clean_observations():
+    m = model("two_finger")
+    b = synthesize(m, shapes(m, 2), 6, seed=0, point_std=0.0, angle_std_deg=0.0, rho_std=0.0)
+    assert_close(b.y, b.y_clean, rtol=0, atol=1e-12)
