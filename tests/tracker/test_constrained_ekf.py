@@ -107,7 +107,9 @@ def test_initial_belief(model):
     assert_close(d[:, L.theta], torch.full((2, 8), math.radians(10) ** 2, dtype=F64),
                  rtol=1e-12, atol=0)
     r = model.rough_shape()
-    expect = 36.0 + (0.05 * r) ** 2
+    base = torch.full_like(r, cfg.init_length_std**2)
+    base[-3:] = cfg.init_palm_std**2
+    expect = base + (0.05 * r) ** 2
     assert_close(d[0, L.shape], expect, rtol=1e-12, atol=0)
     assert_close(cov0[0, L.index("r11"), L.index("rw")], 0.05**2 * r[0] * r[6], rtol=1e-12, atol=0)
     assert (cov0[:, L.pose, L.shape] == 0).all()
@@ -153,8 +155,10 @@ def test_step_equals_public_filter_functions(model, truncate_on):
     if truncate_on:
         A, upper, lower = model.constraints.tensors(m_)
         m_, P_ = truncate(m_, P_, A, upper, lower, skip_above=cfg.skip_above)
-    assert obs.min_line_px == cfg.min_line_px
-    rows = obs.rows(obs.usable(m_) & vis)
+    # lines shorter than the tracker's min_line_px (at the truncated prediction) are not used
+    ell = obs.segment_lengths(m_)
+    usable = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool), ell >= cfg.min_line_px], -1)
+    rows = obs.rows(usable & vis)
     m_, P_, info = update(m_, P_, y, obs, noise_matrix(model, cfg), mask=rows,
                           jacobian=obs.jacobian, residual=obs.residual, return_info=True)
     assert_close(got_mean, m_, rtol=1e-9, atol=1e-9)
@@ -175,7 +179,9 @@ def test_truncation_changes_the_step(model):
 
 # ---------------------------------------------------------------------------------- visibility
 def test_hidden_component_changes_only_its_sequence_and_nan_means_hidden(model):
-    cfg = TrackerConfig()
+    # one linearisation per frame, so that at the first hidden frame both runs linearise at the
+    # same prediction and "fewer rows, less information" holds exactly
+    cfg = TrackerConfig(iterations=1)
     obs = model.observation
     b, mean0, cov0 = make_data(model, 6, seed=6, cfg=cfg, B=3)
     ekf = ConstrainedEKF(model, cfg)
@@ -235,9 +241,12 @@ def test_shape_variance_never_grows(model, long_runs):
             d = r.cov.diagonal(dim1=-2, dim2=-1)[..., L.shape]  # (B, T, 9)
             assert torch.isfinite(d).all()
             assert (d[:, 1:] <= d[:, :-1] * (1 + 1e-9)).all(), trunc
-            assert (d[:, -1, :8] < 0.5 * 36.0).all()  # lengths and rw, rh are learnt (prior 6²)
-            # rd enters no observation and no constraint of two_finger: it keeps its prior
-            assert_close(d[..., 8], torch.full_like(d[..., 8], 36.0), rtol=1e-9, atol=0)
+            # lengths and rw, rh are learnt: below half their independent prior variance
+            cfg = TrackerConfig()
+            assert (d[:, -1, :8] < 0.5 * cfg.init_length_std**2).all()
+            # rd enters no observation and no constraint of two_finger: only its share of the
+            # common size factor is learnt, never its independent prior part
+            assert (d[..., 8] >= cfg.init_palm_std**2 * (1 - 1e-9)).all()
 
 
 def test_covariances_stay_symmetric_psd(model, long_runs):

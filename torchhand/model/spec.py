@@ -97,13 +97,13 @@ class _Reader:
         if not isinstance(obj, dict):
             raise self.fail(path, f"expected a mapping with fields {sorted(required)}, got "
                                   f"{type(obj).__name__}")
-        missing = sorted(required - obj.keys())
-        if missing:
-            raise self.fail(path, f"missing field '{missing[0]}'")
         unknown = sorted(set(obj) - required - optional)
-        if unknown:
+        if unknown:  # before "missing": a misspelt key is the likelier story
             raise self.fail(f"{path}.{unknown[0]}" if path else unknown[0],
                             f"unknown field (expected one of {sorted(required | optional)})")
+        missing = sorted(required - obj.keys())
+        if missing:
+            raise self.fail(f"{path}.{missing[0]}" if path else missing[0], "missing field")
         return obj
 
     def number(self, obj: Any, path: str, positive: bool = False) -> float:
@@ -236,5 +236,5 @@ def load_spec(name_or_path: str | Path) -> ModelSpec:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise ModelFileError(f"{path}: not valid YAML: {e}".splitlines()[0]) from None
+        raise ModelFileError(f"{path}: not valid YAML: " + " ".join(str(e).split())) from None
     return _parse(data, str(path))

@@ -4,8 +4,10 @@ Joint angles follow smooth cosines that sweep each joint's full range (so the li
 visited), then every frame is projected onto the model's pose constraints (alternating
 projections). A projection is continuous but has kinks where it starts to bite, so the result is
 smoothed over time with a Gaussian kernel: the constraints are convex, so an average of feasible
-poses stays feasible, and the motion becomes smooth (the sweeps then come within about a degree
-of the limits instead of touching them). The palm rotates slowly about a base orientation; the
+poses stays feasible, and the motion becomes smooth; a sweep of f cycles per frame then stops
+short of a limit by about ``half_range (1 - exp(-2π²σ²f²))`` (≤ 1° for a 20° range, ~5° for a
+100° one). Joints tied by a relation share one frequency and nearly one phase, so the relations
+need not hold them off their limits. The palm rotates slowly about a base orientation; the
 wrist drifts. Observations are ``h(x)`` plus Gaussian noise.
 
 Convention:
@@ -41,6 +43,7 @@ class Motion:
         scale: weak-perspective scale ``|q|²``.
         wrist: wrist position (px) at the start; ``wrist_drift_px`` the drift amplitude.
         smoothing_frames: std (frames) of the Gaussian that smooths the projected angles.
+        coupled_phase_jitter: radians of phase spread between joints tied by a relation.
     """
 
     cycles: tuple[float, float] = (1.1, 2.0)
@@ -52,6 +55,7 @@ class Motion:
     wrist: tuple[float, float] = (160.0, 220.0)
     wrist_drift_px: float = 10.0
     smoothing_frames: float = 2.0
+    coupled_phase_jitter: float = 0.3
 
 
 @dataclass
@@ -85,6 +89,25 @@ def _project_pose(model: HandModel, theta: Tensor, sweeps: int = 30) -> Tensor:
             over = (v - hi[k]).clamp(min=0) - (lo[k] - v).clamp(min=0)
             theta = theta - (over / nrm[k]).unsqueeze(-1) * A[k]
     return theta
+
+
+def _coupled_groups(model: HandModel) -> list[int]:
+    """Group id per joint: joints linked through pose rows with several angles share one."""
+    L = model.layout
+    A = model.constraints.A[:, L.theta]
+    parent = list(range(A.shape[1]))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for row in A:
+        nz = [int(i) for i in row.nonzero()[0]]
+        for i in nz[1:]:
+            parent[find(i)] = find(nz[0])
+    return [find(i) for i in range(A.shape[1])]
 
 
 def _smooth_time(x: Tensor, sigma: float) -> Tensor:
@@ -122,8 +145,13 @@ def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.
     lo, hi = (v.to(dtype) for v in model.joint_limits())
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * motion.range_fraction
     t = torch.arange(T, dtype=dtype)
-    f = _uniform(generator, (B, 1, J), *motion.cycles, dtype) / max(T - 1, 1)
-    ph = _uniform(generator, (B, 1, J), 0, 2 * math.pi, dtype)
+    # Joints tied by a relation (|θ12 - θ13| <= 10, ...) sweep together, with a little phase
+    # jitter, so that the projection onto the relations need not hold them off their limits.
+    group = torch.tensor(_coupled_groups(model))  # (J,) group id per joint
+    f = _uniform(generator, (B, 1, J), *motion.cycles, dtype)[..., group] / max(T - 1, 1)
+    ph = _uniform(generator, (B, 1, J), 0, 2 * math.pi, dtype)[..., group]
+    ph = ph + motion.coupled_phase_jitter * torch.randn(ph.shape, generator=generator,
+                                                        dtype=torch.float64).to(dtype)
     theta = mid - half * torch.cos(2 * math.pi * f * t[None, :, None] + ph)  # (B, T, J)
     theta = _smooth_time(_project_pose(model, theta), motion.smoothing_frames)
     dtheta = torch.gradient(theta, dim=1)[0] if T > 1 else torch.zeros_like(theta)

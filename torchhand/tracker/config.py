@@ -29,15 +29,15 @@ class TrackerConfig:
     """per frame, random-walk std of the relative weak-perspective scale |q|²."""
     accel_std_deg: float = 2.0
     """degrees per frame², white angular acceleration (digest: the type-2 knowledge)."""
-    iterations: int = 1
+    iterations: int = 2
     """Gauss-Newton iterations of the update (1 = the EKF; more = iterated EKF, which
     relinearises at the corrected mean and keeps the covariance honest when the prior is
     wide)."""
     truncate: bool = True
     """Cut the predicted density by the model's constraints (False: the plain EKF)."""
-    skip_above: float = 3.0
+    skip_above: float = 1.0
     """Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule)."""
-    min_line_px: float = 4.0
+    min_line_px: float = 20.0
     """Lines whose predicted segment is shorter than this are not used (no direction)."""
     init_translation_std: float = 3.0
     """px, initial std of the wrist."""
@@ -47,11 +47,11 @@ class TrackerConfig:
     """degrees, initial std of each joint angle."""
     init_velocity_std_deg: float = 3.0
     """degrees per frame, initial std of each joint velocity."""
-    init_length_std: float = 6.0
+    init_length_std: float = 3.0
     """px, initial std of each link length (the rough shape's uncertainty)."""
-    init_palm_std: float = 6.0
+    init_palm_std: float = 3.0
     """px, initial std of each palm dimension."""
-    init_size_std: float = 0.0
+    init_size_std: float = 0.08
     """relative std of a common size factor shared by all lengths and palm dimensions
     (people differ first in overall size: a large hand has long fingers *and* a wide palm).
     It adds ``(σ_size r̄)(σ_size r̄)ᵀ`` to the initial shape covariance."""

@@ -1,0 +1,595 @@
+#!/usr/bin/env python
+"""Throughput of one constrained-EKF step (predict + truncate + update), torchhand vs filterpy.
+
+    python scripts/bench_filter.py --json OUT.json [--quick] [--threads 2] [--profile]
+
+What is timed: ``ConstrainedEKF.step(mean, cov, y, visible)`` of the ``two_finger`` model
+(n = 31 states, m = 34 observation rows, K = 24 constraint rows) with
+``TrackerConfig(iterations=1, truncate=True)``, on a fixed realistic belief: B synthetic sequences
+are first tracked for ``WARM_FRAMES`` frames (so covariances have shrunk and most constraints are
+far from the mean, as in tracking), then the step of the next frame is repeated on that fixed
+``(mean, cov, y, visible)``. Throughput is ``B / median(step time)`` in sequence-frames per second.
+
+The peer is filterpy's ``ExtendedKalmanFilter`` (one object per sequence, a Python loop over the
+sequences) with the float64 NumPy reference model (``NumpyHand.h_and_H``: analytic Jacobian and h
+in one pass), the same F, Q (process noise + the q-dependent quaternion block) and R. It has no
+truncation. Hidden components (not visible, or a line shorter than ``min_line_px`` at the
+prediction, as the tracker decides) are *dropped*: z, h, H and R are reduced to the used rows.
+Before anything is timed, a float64 torchhand step without truncation is checked against the
+peer on 8 sequences (means to 1e-6): the peer does the same work, or the script aborts.
+
+The machine is shared and noisy: every figure is a median of repeats measured in this run, and
+the ratio and the matmul roof are measured in the same run as the rows they are compared with.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+import torchhand
+import torchhand.filter.truncation as _trunc_mod
+from torchhand.filter.ekf import _predict_impl, _update_impl
+from torchhand.filter.truncation import _truncate_impl
+from torchhand.reference.numpy_hand import numpy_hand, quat_matrix
+from torchhand.synth import synthesize
+from torchhand.tracker import (ConstrainedEKF, TrackerConfig, initial_belief, process_noise,
+                               transition_matrix)
+from torchhand.tracker.process import quaternion_noise
+
+MODEL = "two_finger"
+WARM_FRAMES = 10  # frames tracked before the timed frame
+SEED = 20261213
+BATCHES = (1, 64, 1024, 4096)
+GUARD_B = 8
+GUARD_TOL = 1e-6
+F64 = torch.float64
+
+
+# ----------------------------------------------------------------------------------- timing
+def time_call(fn, target_s: float, repeats: int, min_repeats: int = 3) -> dict:
+    """Median seconds per call of ``fn``: ``repeats`` timed blocks of ``inner`` calls each,
+    ``inner`` chosen from a calibration call so all blocks together take about ``target_s``.
+    When one call alone exceeds the budget, fewer blocks (at least ``min_repeats``) of one call."""
+    fn()  # warm-up (allocator, lazy tables)
+    t0 = time.perf_counter()
+    fn()
+    one = max(time.perf_counter() - t0, 1e-7)
+    inner = max(1, int(round(target_s / repeats / one)))
+    if inner == 1:
+        repeats = max(min_repeats, min(repeats, int(target_s / one)))
+    per_call = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        per_call.append((time.perf_counter() - t0) / inner)
+    return {"median_s": statistics.median(per_call), "min_s": min(per_call),
+            "max_s": max(per_call), "repeats": repeats, "inner": inner}
+
+
+def roofline_gflops(repeats: int, size: int = 2048) -> dict:
+    """Dense float32 ``torch.mm`` of size² @ size², median GFLOP/s (2 size³ FLOPs)."""
+    a = torch.randn(size, size)
+    b = torch.randn(size, size)
+    out = torch.empty(size, size)
+    t = time_call(lambda: torch.mm(a, b, out=out), target_s=0.2 * repeats, repeats=repeats)
+    return {"gflops": 2 * size**3 / t["median_s"] / 1e9, **t}
+
+
+# ------------------------------------------------------------------------------------- FLOPs
+def step_flops(n: int, m: int, K: int, cut_rows: float, P: int, J: int, frames: int,
+               S: int) -> dict:
+    """Analytic FLOPs (multiply and add counted separately) of one step for one sequence.
+
+    Counted: every matmul-like product of the step at its dense shapes (2·a·b·c for (a×b)(b×c)),
+    Cholesky m³/3, triangular solves (n_rhs·size² each), and the Jacobian assembly's einsums.
+    Not counted: element-wise work (symmetrize, ``where`` masking, truncated-normal moments,
+    trig of the model), indexing and copies — small next to the products at these sizes, but
+    they are most of the *time* at small B.
+
+    Args:
+        n, m, K: state size, observation rows, constraint rows.
+        cut_rows: rows the truncation loop actually executes (a row no batch element needs is
+            skipped whole); each costs a rank-1 update of the K×K G.
+        P, J, frames: kinematic points, pytorch-kinematics DOFs and frames.
+        S: observed lines.
+    """
+    f = {}
+    # predict: x̄ = F x, P̄ = F P Fᵀ + Q, two dense n³ products
+    f["predict"] = 2 * (2 * n**3) + 2 * n * n + n * n
+    # truncation, constraint-space form (torchhand/filter/truncation.py)
+    f["truncate"] = (2 * n * n * K            # P0 = cov Aᵀ
+                     + 2 * n * K * K          # G = A P0
+                     + 2 * n * K              # d = A mean
+                     + cut_rows * (2 * K * K + 2 * K)  # per executed row: G -= β g gᵀ, d += γ g
+                     + n * K * K              # U (I + N) = P0, unit upper-triangular solve
+                     + 2 * n * K              # mean + U γ
+                     + 2 * n * n * K)         # (U diag β) Uᵀ
+    # update, Joseph form (torchhand/filter/ekf.py::_update_impl)
+    f["update"] = (2 * m * n                  # y_lin = y_hat + H (x̄ - x_lin)
+                   + 2 * n * n * m            # P Hᵀ
+                   + 2 * n * m * m            # H (P Hᵀ)
+                   + m**3 / 3                 # Cholesky of S
+                   + 2 * m * m * n            # cholesky_solve, n right-hand sides
+                   + 2 * n * m                # K r
+                   + 2 * n * n * m            # K H
+                   + 2 * (2 * n**3)           # (I - KH) P (I - KH)ᵀ
+                   + 2 * n * m * m + 2 * n * n * m  # K R Kᵀ
+                   + 2 * m * m)               # S⁻¹ r (log-likelihood)
+    # h and ∂h/∂x (torchhand/model/kinematics.py, camera.py, observation.py)
+    f["jacobian"] = (frames * (112 + 30)      # FK: one 4×4 compose + the joint transform per frame
+                     + J * 18                 # world axes z_j = R a_j
+                     + P * J * (3 + 9 + 3)    # lever arms, cross products, ancestor mask
+                     + 2 * P * 3 * J * n      # einsum bpjc,jn->bpcn (DOF -> state, dense M)
+                     + 2 * P * 2 * 3 * n      # camera: R[:2] ∂p/∂x
+                     + P * 3 * 4 * 6          # ∂(R p)/∂q
+                     + 3 * (2 * S * 2 * n) + S * 2 * n)  # line einsums (α, ρ) and J1 - J0
+    f["total"] = sum(f.values())
+    return f
+
+
+def count_cut_rows(ekf: ConstrainedEKF, mean, cov, y, vis) -> int:
+    """Rows the truncation loop executes in one step (rows that no element needs are skipped):
+    counted by wrapping the truncated-normal moments, called once per executed row."""
+    calls = [0]
+    orig = _trunc_mod.truncnorm_moments
+
+    def counting(*a, **k):
+        calls[0] += 1
+        return orig(*a, **k)
+
+    _trunc_mod.truncnorm_moments = counting
+    try:
+        ekf.step(mean, cov, y, vis)
+    finally:
+        _trunc_mod.truncnorm_moments = orig
+    return calls[0]
+
+
+# -------------------------------------------------------------------------------------- data
+def feasible_shapes(model, B: int, g: torch.Generator) -> torch.Tensor:
+    """(B, S+3) true shapes: the rough shape ± up to 5 px (depth fixed), resampled until every
+    constraint holds."""
+    L = model.layout
+    rough = model.rough_shape()
+    out = torch.empty(B, rough.numel(), dtype=F64)
+    todo = torch.arange(B)
+    while todo.numel():
+        d = (torch.rand(todo.numel(), rough.numel(), generator=g, dtype=F64) * 2 - 1) * 5.0
+        d[:, -1] = 0.0
+        x = torch.zeros(todo.numel(), L.n, dtype=F64)
+        x[:, L.shape] = rough + d
+        ok = torch.from_numpy(model.constraints.violation(x.numpy()).max(1) == 0)
+        out[todo[ok]] = (rough + d)[ok]
+        todo = todo[~ok]
+    return out
+
+
+def tracked_beliefs(model, batch, dtype, cfg: TrackerConfig, seed: int):
+    """Track ``WARM_FRAMES`` frames, then return the belief and data of the next frame.
+
+    Returns:
+        ``(mean (B, n), cov (B, n, n), y (B, m), visible (B, C))`` in ``dtype``: the posterior
+        after frame ``WARM_FRAMES - 1`` and the observation of frame ``WARM_FRAMES``.
+    """
+    L = model.layout
+    x = batch.x.to(dtype)
+    y = batch.y.to(dtype)
+    # the rough initial pose of a coarse stage: the truth perturbed by the prior's own spread
+    mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape().to(dtype), cfg)
+    g = torch.Generator().manual_seed(seed + 7)
+    pose_std = cov[:, L.pose, L.pose].diagonal(dim1=-2, dim2=-1).sqrt()
+    mean[:, L.pose] += torch.randn(pose_std.shape, generator=g, dtype=F64).to(dtype) * pose_std
+    ekf = ConstrainedEKF(model, cfg)
+    for t in range(WARM_FRAMES):
+        mean, cov, _ = ekf.step(mean, cov, y[:, t], batch.visible[:, t], predict=t > 0)
+    t = WARM_FRAMES
+    return mean.contiguous(), cov.contiguous(), y[:, t].contiguous(), batch.visible[:, t].contiguous()
+
+
+# ------------------------------------------------------------------------------ filterpy peer
+def quaternion_noise_np(q: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
+    """NumPy twin of :func:`torchhand.tracker.process.quaternion_noise` for one q (4,)."""
+    qq = float(q @ q)
+    u = q / math.sqrt(qq)
+    radial = np.outer(u, u)
+    rot = math.radians(cfg.rotation_std_deg)
+    return qq * (0.25 * rot**2 * (np.eye(4) - radial) + 0.25 * cfg.scale_std**2 * radial)
+
+
+class FilterpyPeer:
+    """One filterpy ``ExtendedKalmanFilter`` per sequence, stepped in a Python loop.
+
+    Same F, Q, R as the tracker (taken from it); ``NumpyHand.h_and_H`` evaluated once per step
+    (h and the analytic Jacobian from one pass, handed to filterpy's callbacks); hidden rows
+    dropped with the tracker's rule (component visible, and a line at least ``min_line_px``
+    long at the prediction).
+    """
+
+    def __init__(self, model, cfg: TrackerConfig, mean: np.ndarray, cov: np.ndarray,
+                 y: np.ndarray, visible: np.ndarray):
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        L = model.layout
+        obs = model.observation
+        self.cfg = cfg
+        self.nh = numpy_hand(MODEL)
+        assert (self.nh.n, self.nh.m) == (L.n, obs.m), "NumpyHand and HandModel disagree"
+        F, Q, _, _, _, R = ConstrainedEKF(model, cfg)._tensors(torch.zeros(1, dtype=F64))
+        self.F, self.Q, self.R = F.numpy().copy(), Q.numpy().copy(), R.numpy().copy()
+        self.qs = L.q
+        self.n, self.m = L.n, obs.m
+        self.n_points = obs.n_points
+        self.min_line = cfg.min_line_px
+        self.row_comp = obs.row_component.numpy()
+        self.angle_rows = self.nh.angle_rows()
+        s0, s1 = self.nh.segments
+        self.s0, self.s1 = s0, s1
+        self.Kp = self.nh.n_keypoints
+        self.axis_lines = np.flatnonzero(s1 < self.Kp)  # both ends are keypoints (in h)
+        self.edge_lines = np.flatnonzero(s1 >= self.Kp)  # palm edges: projected here
+        self.mean0, self.cov0 = mean, cov
+        self.y, self.visible = y, visible
+        self.filters = []
+        for i in range(mean.shape[0]):
+            f = ExtendedKalmanFilter(dim_x=self.n, dim_z=self.m)
+            f.F = self.F
+            f.R = self.R
+            self.filters.append(f)
+        self.reset()
+
+    def reset(self):
+        for i, f in enumerate(self.filters):
+            f.x = self.mean0[i].copy()
+            f.P = self.cov0[i].copy()
+
+    def _line_lengths(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """(S,) projected segment lengths at x: finger axes from h's keypoints, palm edges by
+        projecting their two ends (the same palm-frame points as NumpyHand)."""
+        nh = self.nh
+        ell = np.empty(len(self.s0))
+        u = h[: 2 * self.Kp].reshape(self.Kp, 2)
+        a = self.axis_lines
+        d = u[self.s1[a]] - u[self.s0[a]]
+        ell[a] = np.hypot(d[:, 0], d[:, 1])
+        e = self.edge_lines
+        if len(e):
+            palm = x[nh._palm]
+            pe = nh._Ce @ palm + nh._ce  # (2E, 3) palm-frame outline ends
+            ue = pe @ quat_matrix(x[2:6])[:2].T + x[0:2]
+            ue = ue.reshape(-1, 2, 2)
+            d = ue[:, 1] - ue[:, 0]
+            ell[e] = np.hypot(d[:, 0], d[:, 1])
+        return ell
+
+    def step_one(self, i: int):
+        f = self.filters[i]
+        Q = self.Q.copy()
+        Q[self.qs, self.qs] = quaternion_noise_np(f.x[self.qs], self.cfg)
+        f.Q = Q
+        f.predict()
+        h, H = self.nh.h_and_H(f.x)
+        use = self.visible[i].copy()
+        use[self.n_points:] &= self._line_lengths(f.x, h) >= self.min_line
+        z = self.y[i]
+        if use.all():
+            f.update(z, lambda x: H, lambda x: h, self.R, residual=self.nh.residual)
+            return
+        rows = np.flatnonzero(use[self.row_comp])
+        ang = self.angle_rows[rows]
+
+        def residual(a, b):  # NumpyHand.residual on the kept rows
+            r = a - b
+            w = np.pi - np.mod(np.pi - r[ang], 2.0 * np.pi)
+            r[ang] = np.where(w <= -np.pi, w + 2.0 * np.pi, w)
+            return r
+
+        Hs, hs = H[rows], h[rows]
+        f.update(z[rows], lambda x: Hs, lambda x: hs, self.R[np.ix_(rows, rows)],
+                 residual=residual)
+
+    def step_all(self, count: int | None = None):
+        for i in range(count if count is not None else len(self.filters)):
+            self.step_one(i)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.stack([f.x for f in self.filters]), np.stack([f.P for f in self.filters]))
+
+
+def correctness_guard(model, mean, cov, y, vis) -> dict:
+    """torchhand (float64, no truncation) and the filterpy peer must agree on 8 sequences."""
+    cfg = TrackerConfig(iterations=1, truncate=False)
+    sl = slice(0, GUARD_B)
+    m64, c64, y64 = mean[sl].to(F64), cov[sl].to(F64), y[sl].to(F64)
+    qn_t = quaternion_noise(m64[:, model.layout.q], cfg).numpy()
+    qn_n = np.stack([quaternion_noise_np(q, cfg) for q in m64[:, model.layout.q].numpy()])
+    q_err = float(np.abs(qn_t - qn_n).max())
+    x_t, P_t, _ = ConstrainedEKF(model, cfg).step(m64, c64, y64, vis[sl])
+    peer = FilterpyPeer(model, cfg, m64.numpy(), c64.numpy(), y64.numpy(), vis[sl].numpy())
+    peer.step_all()
+    x_p, P_p = peer.state()
+    err_x = float(np.abs(x_t.numpy() - x_p).max())
+    err_P = float(np.abs(P_t.numpy() - P_p).max())
+    moved = float(np.abs(x_t.numpy() - m64.numpy()).max())
+    res = {"sequences": GUARD_B, "max_abs_mean_diff": err_x, "max_abs_cov_diff": err_P,
+           "max_abs_quaternion_noise_diff": q_err, "max_abs_mean_change_by_step": moved,
+           "tol": GUARD_TOL}
+    if not (err_x <= GUARD_TOL and q_err <= 1e-12 and err_P <= 1e-6 * max(1.0, float(
+            np.abs(P_p).max()))):
+        print(f"\n*** CORRECTNESS GUARD FAILED: torchhand (float64, no truncation) and the "
+              f"filterpy peer disagree: {res}", file=sys.stderr)
+        raise SystemExit(2)
+    return res
+
+
+# -------------------------------------------------------------------------------- profiling
+def phase_breakdown(ekf: ConstrainedEKF, mean, cov, y, vis, target_s: float, repeats: int
+                    ) -> dict:
+    """Median time of each phase of ``ConstrainedEKF.step`` (the same calls as ``step``, run
+    separately on the inputs each phase sees in a real step)."""
+    model, cfg = ekf.model, ekf.config
+    F, Q, A, upper, lower, R = ekf._tensors(mean)
+    B = mean.shape[0]
+    obs = model.observation
+    qs = model.layout.q
+
+    def predict():
+        Qb = Q.expand(B, -1, -1).clone()
+        Qb[:, qs, qs] = quaternion_noise(mean[:, qs], cfg)
+        return _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
+
+    xp, Pp = predict()
+
+    def truncate():
+        return _truncate_impl(xp, Pp, A.expand(B, -1, -1), upper.expand(B, -1),
+                              lower.expand(B, -1), cfg.skip_above)
+
+    xt, Pt = truncate()
+
+    def jac():
+        return obs.value_and_jacobian(xt)
+
+    y_hat, H, ell = jac()
+
+    def upd():
+        use = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool), ell >= cfg.min_line_px],
+                        -1) & vis
+        rows = obs.rows(use)
+        y_lin = y_hat + (H @ (xt - xt).unsqueeze(-1)).squeeze(-1)
+        return _update_impl(xt, Pt, y, y_lin, H, R.expand(B, -1, -1), rows, obs.residual)
+
+    out = {}
+    for name, fn in (("predict", predict), ("truncate", truncate), ("h_and_jacobian", jac),
+                     ("update", upd)):
+        out[name] = time_call(fn, target_s, repeats)["median_s"]
+    out["sum"] = sum(out.values())
+    out["step"] = time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats)["median_s"]
+    return out
+
+
+def torch_profile(ekf, mean, cov, y, vis, steps: int = 10, rows: int = 25) -> dict:
+    """torch.profiler op table of ``steps`` steps (self CPU time) and the op count per step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    ekf.step(mean, cov, y, vis)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            ekf.step(mean, cov, y, vis)
+    ka = prof.key_averages()
+    table = ka.table(sort_by="self_cpu_time_total", row_limit=rows)
+    total_self = sum(e.self_cpu_time_total for e in ka)
+    top = sorted(ka, key=lambda e: e.self_cpu_time_total, reverse=True)[:rows]
+    return {
+        "table": table,
+        "ops_per_step": sum(e.count for e in ka) / steps,
+        "top_ops": [{"op": e.key, "calls_per_step": e.count / steps,
+                     "self_cpu_us_per_step": e.self_cpu_time_total / steps,
+                     "self_share": e.self_cpu_time_total / total_self} for e in top],
+    }
+
+
+# ------------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True, help="where to write the results")
+    ap.add_argument("--quick", action="store_true", help="short timings (< 60 s in all)")
+    ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads")
+    ap.add_argument("--profile", action="store_true",
+                    help="always profile the B=1024 float32 step (default: only when the "
+                         "ratio to filterpy is below 30)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    t_start = time.perf_counter()
+    quick = args.quick
+    target_s, repeats = (0.25, 3) if quick else (2.0, 7)
+    peer_seqs, peer_repeats = (64, 3) if quick else (256, 7)
+
+    model = torchhand.load_model(MODEL)
+    L, obs = model.layout, model.observation
+    n, m, K = L.n, obs.m, model.constraints.K
+    cfg = TrackerConfig(iterations=1, truncate=True)
+    Bmax = max(BATCHES)
+    g = torch.Generator().manual_seed(SEED)
+    shapes = feasible_shapes(model, Bmax, g)
+    t0 = time.perf_counter()
+    batch = synthesize(model, shapes, WARM_FRAMES + 1, SEED)
+    print(f"synthesized {Bmax} sequences x {WARM_FRAMES + 1} frames in "
+          f"{time.perf_counter() - t0:.1f} s")
+
+    beliefs = {}
+    for dtype in (torch.float32, torch.float64):
+        t0 = time.perf_counter()
+        beliefs[dtype] = tracked_beliefs(model, batch, dtype, cfg, SEED)
+        print(f"tracked {WARM_FRAMES} frames ({str(dtype)[6:]}) in "
+              f"{time.perf_counter() - t0:.1f} s")
+
+    # --- the peer must do the same work: check before timing anything
+    mean64, cov64, y64, vis64 = beliefs[torch.float64]
+    guard = correctness_guard(model, mean64, cov64, y64, vis64)
+    print(f"correctness guard passed: max |mean diff| {guard['max_abs_mean_diff']:.2e}, "
+          f"max |cov diff| {guard['max_abs_cov_diff']:.2e} (torchhand f64 no truncation vs "
+          f"filterpy, {GUARD_B} sequences)")
+
+    roof = roofline_gflops(repeats=3 if quick else 7)
+    print(f"roof: dense fp32 mm 2048² = {roof['gflops']:.0f} GFLOP/s")
+
+    # --- torch rows
+    kin = model.kinematics
+    chain = kin._tables(mean64)[0]
+    shape_args = dict(n=n, m=m, K=K, P=kin.n_points, J=kin._M.shape[0],
+                      frames=int(getattr(chain, "_num_frames", len(chain.get_frame_names()))),
+                      S=obs.n_lines)
+    rows = []
+    variants = [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64)
+                for B in BATCHES]
+    variants.append(("torchhand_no_truncation", replace(cfg, truncate=False), torch.float32, 1024))
+    for impl, c, dtype, B in variants:
+        ekf = ConstrainedEKF(model, c)
+        mean, cov, y, vis = (v[:B].contiguous() for v in beliefs[dtype])
+        cut = count_cut_rows(ekf, mean, cov, y, vis) if c.truncate else 0
+        t = time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats)
+        flops = step_flops(cut_rows=cut, **shape_args) if c.truncate else {
+            k: v for k, v in step_flops(cut_rows=0, **shape_args).items()}
+        if not c.truncate:
+            flops["total"] -= flops["truncate"]
+            flops["truncate"] = 0
+        row = {"impl": impl, "dtype": str(dtype)[6:], "B": B,
+               "seq_frames_per_s": B / t["median_s"], **t,
+               "truncation_rows_executed": cut,
+               "flops_per_seq_frame": flops["total"],
+               "achieved_gflops": flops["total"] * B / t["median_s"] / 1e9}
+        rows.append(row)
+        print(f"  {impl:24s} {row['dtype']:8s} B={B:5d}  {row['seq_frames_per_s']:12,.0f} "
+              f"seq-frames/s  ({t['median_s'] * 1e3:8.3f} ms/step, x{t['inner']}x{t['repeats']}, "
+              f"cut rows {cut}/{K}, {row['achieved_gflops']:.1f} GFLOP/s)")
+
+    # --- filterpy peer on the same B=1024 float64 beliefs (a subset of them is timed)
+    Bp = 1024
+    mp, cp, yp, vp = (v[:Bp].numpy() for v in beliefs[torch.float64])
+    peer = FilterpyPeer(model, TrackerConfig(iterations=1, truncate=False),
+                        mp[:peer_seqs], cp[:peer_seqs], yp[:peer_seqs], vp[:peer_seqs])
+    per = []
+    peer.reset()
+    peer.step_all()  # warm-up
+    for _ in range(peer_repeats):
+        peer.reset()
+        t0 = time.perf_counter()
+        peer.step_all()
+        per.append((time.perf_counter() - t0) / peer_seqs)
+    med = statistics.median(per)
+    prow = {"impl": "filterpy", "dtype": "float64", "B": Bp, "seq_frames_per_s": 1.0 / med,
+            "median_s": med * Bp, "min_s": min(per) * Bp, "max_s": max(per) * Bp,
+            "repeats": peer_repeats, "inner": 1, "timed_sequences": peer_seqs,
+            "median_s_per_sequence_frame": med, "truncation_rows_executed": 0}
+    rows.append(prow)
+    print(f"  {'filterpy':24s} {'float64':8s} B={Bp:5d}  {prow['seq_frames_per_s']:12,.0f} "
+          f"seq-frames/s  ({med * 1e6:.1f} µs per sequence-frame, {peer_seqs} sequences "
+          f"x{peer_repeats})")
+
+    def find(impl, dtype, B):
+        return next(r for r in rows if (r["impl"], r["dtype"], r["B"]) == (impl, dtype, B))
+
+    t32 = find("torchhand", "float32", 1024)
+    ratio = t32["seq_frames_per_s"] / prow["seq_frames_per_s"]
+    r4096 = find("torchhand", "float32", 4096)
+    nt = find("torchhand_no_truncation", "float32", 1024)
+    flops4096 = step_flops(cut_rows=r4096["truncation_rows_executed"], **shape_args)
+
+    result = {
+        "rows": [{k: v for k, v in r.items()} for r in rows],
+        "ratio_vs_filterpy_B1024_float32": ratio,
+        "roofline_gflops": roof["gflops"],
+        "achieved_gflops_B4096_float32": r4096["achieved_gflops"],
+        "ratio_vs_filterpy_B1024_float32_no_truncation":
+            nt["seq_frames_per_s"] / prow["seq_frames_per_s"],
+        "truncation_cost_B1024_float32": t32["median_s"] / nt["median_s"],
+        "achieved_fraction_of_roof_B4096_float32": r4096["achieved_gflops"] / roof["gflops"],
+        "flops_per_seq_frame_B4096_float32": flops4096,
+        "roofline": roof,
+        "correctness_guard": guard,
+        "model": {"name": MODEL, **shape_args},
+        "config": {"iterations": 1, "truncate": True, "skip_above": cfg.skip_above,
+                   "warm_frames": WARM_FRAMES, "seed": SEED},
+        "quick": quick,
+        "threads": args.threads,
+        "torch_version": torch.__version__,
+        "numpy_version": np.__version__,
+        "python": platform.python_version(),
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "cpu_count": os.cpu_count()},
+        "notes": [
+            "seq_frames_per_s = B / median seconds of one ConstrainedEKF.step (predict + "
+            "truncate + update) on a fixed belief after %d tracked frames." % WARM_FRAMES,
+            "filterpy: one ExtendedKalmanFilter per sequence, a Python loop; %d of the B=1024 "
+            "sequences timed per repeat, throughput per sequence-frame; median_s is scaled to "
+            "B=1024." % peer_seqs,
+            "filterpy has no truncation: it does the plain EKF (compare also "
+            "ratio_vs_filterpy_B1024_float32_no_truncation).",
+            "filterpy hidden components are dropped (z, h, H, R reduced to the used rows), with "
+            "the tracker's rule: visible and line length >= min_line_px at the prediction.",
+            "filterpy uses NumpyHand.h_and_H once per step (h and analytic H from one pass) and a "
+            "NumPy port of quaternion_noise; F, Q, R taken from the tracker; numpy threads left "
+            "at their default.",
+            "torch steps are called as ConstrainedEKF.run calls them (no no_grad / inference "
+            "mode; inputs do not require grad).",
+            "FLOPs: see step_flops(): dense products, Cholesky, triangular solves and the "
+            "Jacobian einsums at their shapes; element-wise work not counted; the truncation "
+            "loop counts only executed rows (truncation_rows_executed).",
+        ],
+    }
+
+    if args.profile or ratio < 30:
+        ekf = ConstrainedEKF(model, cfg)
+        mean, cov, y, vis = (v[:1024].contiguous() for v in beliefs[torch.float32])
+        phases = phase_breakdown(ekf, mean, cov, y, vis, target_s / 2, repeats)
+        prof = torch_profile(ekf, mean, cov, y, vis)
+        nt_ekf = ConstrainedEKF(model, replace(cfg, truncate=False))
+        prof_nt = torch_profile(nt_ekf, mean, cov, y, vis)
+        result["profile_B1024_float32"] = {
+            "phase_median_s": phases,
+            "phase_share": {k: v / phases["sum"] for k, v in phases.items()
+                            if k not in ("sum", "step")},
+            "ops_per_step": prof["ops_per_step"],
+            "ops_per_step_no_truncation": prof_nt["ops_per_step"],
+            "top_ops": prof["top_ops"],
+        }
+        print("\nprofile, torchhand float32 B=1024 (phases run separately, median):")
+        for k, v in phases.items():
+            print(f"  {k:16s} {v * 1e3:8.3f} ms")
+        print(f"  torch ops per step: {prof['ops_per_step']:.0f} "
+              f"({prof_nt['ops_per_step']:.0f} without truncation)")
+        print(prof["table"])
+
+    result["wall_s"] = time.perf_counter() - t_start
+    print(f"\n{'impl':24s} {'dtype':8s} {'B':>5s} {'seq-frames/s':>14s} {'ms/step':>10s} "
+          f"{'GFLOP/s':>8s}")
+    for r in rows:
+        gf = f"{r['achieved_gflops']:8.1f}" if "achieved_gflops" in r else f"{'-':>8s}"
+        print(f"{r['impl']:24s} {r['dtype']:8s} {r['B']:5d} {r['seq_frames_per_s']:14,.0f} "
+              f"{r['median_s'] * 1e3:10.3f} {gf}")
+    print(f"\nratio torchhand f32 B=1024 / filterpy: {ratio:.1f}x "
+          f"(no truncation: {result['ratio_vs_filterpy_B1024_float32_no_truncation']:.1f}x); "
+          f"truncation costs {result['truncation_cost_B1024_float32']:.2f}x the plain step")
+    print(f"roof {roof['gflops']:.0f} GFLOP/s; achieved at B=4096 f32 "
+          f"{r4096['achieved_gflops']:.1f} GFLOP/s "
+          f"({100 * result['achieved_fraction_of_roof_B4096_float32']:.1f} % of the roof; "
+          f"{flops4096['total'] / 1e3:.0f} kFLOP per sequence-frame)")
+    print(f"wall {result['wall_s']:.1f} s")
+    with open(args.json, "w") as fh:
+        json.dump(result, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
