@@ -32,7 +32,7 @@ import platform
 import statistics
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import torch
@@ -100,8 +100,9 @@ def step_flops(n: int, m: int, K: int, cut_rows: float, P: int, J: int, frames: 
 
     Args:
         n, m, K: state size, observation rows, constraint rows.
-        cut_rows: rows the truncation loop actually executes (a row no batch element needs is
-            skipped whole); each costs a rank-1 update of the K×K G.
+        cut_rows: rows of truncation work per sequence (see :func:`count_cut_rows`); each is
+            counted as a full rank-1 update of the K×K G (an implementation that updates only
+            the trailing block does about a third of that).
         P, J, frames: kinematic points, pytorch-kinematics DOFs and frames.
         S: observed lines.
     """
@@ -139,22 +140,45 @@ def step_flops(n: int, m: int, K: int, cut_rows: float, P: int, J: int, frames: 
     return f
 
 
-def count_cut_rows(ekf: ConstrainedEKF, mean, cov, y, vis) -> int:
-    """Rows the truncation loop executes in one step (rows that no element needs are skipped):
-    counted by wrapping the truncated-normal moments, called once per executed row."""
-    calls = [0]
+def count_cut_rows(ekf: ConstrainedEKF, mean, cov, y, vis) -> tuple[int, float]:
+    """Truncation work of one step: ``(rows executed, rows of work per sequence)``.
+
+    Counted by wrapping the truncated-normal moments, which the row loop calls once per row it
+    executes, on the elements it computes that row for (all B, or only those the row cuts when
+    the implementation gathers them). Rows of work per sequence = Σ elements / B.
+    """
+    calls, elems = [0], [0]
     orig = _trunc_mod.truncnorm_moments
 
-    def counting(*a, **k):
+    def counting(lo, hi, *a, **k):
         calls[0] += 1
-        return orig(*a, **k)
+        elems[0] += lo.numel()
+        return orig(lo, hi, *a, **k)
 
     _trunc_mod.truncnorm_moments = counting
     try:
         ekf.step(mean, cov, y, vis)
     finally:
         _trunc_mod.truncnorm_moments = orig
-    return calls[0]
+    return calls[0], elems[0] / mean.shape[0]
+
+
+def library_state() -> dict:
+    """Git commit and uncommitted library files (the library changes while people work)."""
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*a):
+        try:
+            return subprocess.run(["git", *a], cwd=root, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    status = git("status", "--porcelain", "--", "torchhand")
+    return {"commit": git("rev-parse", "HEAD"),
+            "dirty_library_files": status.splitlines() if status else []}
 
 
 # -------------------------------------------------------------------------------------- data
@@ -250,6 +274,7 @@ class FilterpyPeer:
         self.reset()
 
     def reset(self):
+        self.n_dropped = 0  # steps that dropped hidden rows (since the last reset)
         for i, f in enumerate(self.filters):
             f.x = self.mean0[i].copy()
             f.P = self.cov0[i].copy()
@@ -286,6 +311,7 @@ class FilterpyPeer:
         if use.all():
             f.update(z, lambda x: H, lambda x: h, self.R, residual=self.nh.residual)
             return
+        self.n_dropped += 1
         rows = np.flatnonzero(use[self.row_comp])
         ang = self.angle_rows[rows]
 
@@ -400,6 +426,17 @@ def torch_profile(ekf, mean, cov, y, vis, steps: int = 10, rows: int = 25) -> di
 
 
 # ------------------------------------------------------------------------------------- main
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True, help="where to write the results")
@@ -409,23 +446,31 @@ def main(argv: list[str] | None = None) -> int:
                     help="always profile the B=1024 float32 step (default: only when the "
                          "ratio to filterpy is below 30)")
     args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
+    load_start = os.getloadavg()
     quick = args.quick
-    target_s, repeats = (0.25, 3) if quick else (2.0, 7)
+    target_s, repeats, min_rep = (0.25, 3, 1) if quick else (2.0, 7, 3)
     peer_seqs, peer_repeats = (64, 3) if quick else (256, 7)
 
+    # Setup (synthesis, the warm-up tracking, the guard) is not timed: it runs on one thread,
+    # which on a shared 2-core box avoids OpenMP threads waiting on a descheduled sibling.
+    torch.set_num_threads(1)
     model = torchhand.load_model(MODEL)
     L, obs = model.layout, model.observation
     n, m, K = L.n, obs.m, model.constraints.K
     cfg = TrackerConfig(iterations=1, truncate=True)
     Bmax = max(BATCHES)
+    distinct = 1024 if quick else Bmax  # --quick: 1024 distinct sequences, tiled to Bmax
     g = torch.Generator().manual_seed(SEED)
-    shapes = feasible_shapes(model, Bmax, g)
+    shapes = feasible_shapes(model, distinct, g)
     t0 = time.perf_counter()
     batch = synthesize(model, shapes, WARM_FRAMES + 1, SEED)
-    print(f"synthesized {Bmax} sequences x {WARM_FRAMES + 1} frames in "
-          f"{time.perf_counter() - t0:.1f} s")
+    if distinct < Bmax:
+        reps = -(-Bmax // distinct)
+        batch = type(batch)(*(v.repeat(reps, *([1] * (v.dim() - 1)))[:Bmax]
+                              for v in (batch.x, batch.y, batch.y_clean, batch.visible)))
+    print(f"synthesized {distinct} sequences x {WARM_FRAMES + 1} frames "
+          f"(batch {batch.x.shape[0]}) in {time.perf_counter() - t0:.1f} s")
 
     beliefs = {}
     for dtype in (torch.float32, torch.float64):
@@ -441,8 +486,10 @@ def main(argv: list[str] | None = None) -> int:
           f"max |cov diff| {guard['max_abs_cov_diff']:.2e} (torchhand f64 no truncation vs "
           f"filterpy, {GUARD_B} sequences)")
 
+    torch.set_num_threads(args.threads)
     roof = roofline_gflops(repeats=3 if quick else 7)
-    print(f"roof: dense fp32 mm 2048² = {roof['gflops']:.0f} GFLOP/s")
+    print(f"roof: dense fp32 mm 2048² = {roof['gflops']:.0f} GFLOP/s "
+          f"({args.threads} threads)")
 
     # --- torch rows
     kin = model.kinematics
@@ -457,22 +504,22 @@ def main(argv: list[str] | None = None) -> int:
     for impl, c, dtype, B in variants:
         ekf = ConstrainedEKF(model, c)
         mean, cov, y, vis = (v[:B].contiguous() for v in beliefs[dtype])
-        cut = count_cut_rows(ekf, mean, cov, y, vis) if c.truncate else 0
-        t = time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats)
-        flops = step_flops(cut_rows=cut, **shape_args) if c.truncate else {
-            k: v for k, v in step_flops(cut_rows=0, **shape_args).items()}
+        cut, cut_per_seq = count_cut_rows(ekf, mean, cov, y, vis) if c.truncate else (0, 0.0)
+        t = time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats, min_rep)
+        flops = step_flops(cut_rows=cut_per_seq, **shape_args)
         if not c.truncate:
             flops["total"] -= flops["truncate"]
             flops["truncate"] = 0
         row = {"impl": impl, "dtype": str(dtype)[6:], "B": B,
                "seq_frames_per_s": B / t["median_s"], **t,
                "truncation_rows_executed": cut,
+               "truncation_rows_per_sequence": cut_per_seq,
                "flops_per_seq_frame": flops["total"],
                "achieved_gflops": flops["total"] * B / t["median_s"] / 1e9}
         rows.append(row)
         print(f"  {impl:24s} {row['dtype']:8s} B={B:5d}  {row['seq_frames_per_s']:12,.0f} "
               f"seq-frames/s  ({t['median_s'] * 1e3:8.3f} ms/step, x{t['inner']}x{t['repeats']}, "
-              f"cut rows {cut}/{K}, {row['achieved_gflops']:.1f} GFLOP/s)")
+              f"rows {cut}/{K}, {cut_per_seq:.1f} per seq, {row['achieved_gflops']:.1f} GFLOP/s)")
 
     # --- filterpy peer on the same B=1024 float64 beliefs (a subset of them is timed)
     Bp = 1024
@@ -491,7 +538,8 @@ def main(argv: list[str] | None = None) -> int:
     prow = {"impl": "filterpy", "dtype": "float64", "B": Bp, "seq_frames_per_s": 1.0 / med,
             "median_s": med * Bp, "min_s": min(per) * Bp, "max_s": max(per) * Bp,
             "repeats": peer_repeats, "inner": 1, "timed_sequences": peer_seqs,
-            "median_s_per_sequence_frame": med, "truncation_rows_executed": 0}
+            "median_s_per_sequence_frame": med, "truncation_rows_executed": 0,
+            "sequences_with_dropped_rows": peer.n_dropped}
     rows.append(prow)
     print(f"  {'filterpy':24s} {'float64':8s} B={Bp:5d}  {prow['seq_frames_per_s']:12,.0f} "
           f"seq-frames/s  ({med * 1e6:.1f} µs per sequence-frame, {peer_seqs} sequences "
@@ -504,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio = t32["seq_frames_per_s"] / prow["seq_frames_per_s"]
     r4096 = find("torchhand", "float32", 4096)
     nt = find("torchhand_no_truncation", "float32", 1024)
-    flops4096 = step_flops(cut_rows=r4096["truncation_rows_executed"], **shape_args)
+    flops4096 = step_flops(cut_rows=r4096["truncation_rows_per_sequence"], **shape_args)
 
     result = {
         "rows": [{k: v for k, v in r.items()} for r in rows],
@@ -519,15 +567,18 @@ def main(argv: list[str] | None = None) -> int:
         "roofline": roof,
         "correctness_guard": guard,
         "model": {"name": MODEL, **shape_args},
-        "config": {"iterations": 1, "truncate": True, "skip_above": cfg.skip_above,
-                   "warm_frames": WARM_FRAMES, "seed": SEED},
+        "config": {"tracker": asdict(cfg), "warm_frames": WARM_FRAMES, "seed": SEED},
         "quick": quick,
+        "library": library_state(),
+        "distinct_sequences": distinct,
+        "load_average_start": load_start,
         "threads": args.threads,
         "torch_version": torch.__version__,
         "numpy_version": np.__version__,
         "python": platform.python_version(),
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpu_count": os.cpu_count()},
+        "machine": {"platform": platform.platform(), "cpu": _cpu_model(),
+                    "cpu_count": os.cpu_count(),
+                    "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()},
         "notes": [
             "seq_frames_per_s = B / median seconds of one ConstrainedEKF.step (predict + "
             "truncate + update) on a fixed belief after %d tracked frames." % WARM_FRAMES,
@@ -545,17 +596,18 @@ def main(argv: list[str] | None = None) -> int:
             "mode; inputs do not require grad).",
             "FLOPs: see step_flops(): dense products, Cholesky, triangular solves and the "
             "Jacobian einsums at their shapes; element-wise work not counted; the truncation "
-            "loop counts only executed rows (truncation_rows_executed).",
+            "loop counts truncation_rows_per_sequence full K x K rank-1 updates.",
         ],
     }
 
-    if args.profile or ratio < 30:
+    if args.profile or (ratio < 30 and not quick):
         ekf = ConstrainedEKF(model, cfg)
         mean, cov, y, vis = (v[:1024].contiguous() for v in beliefs[torch.float32])
+        steps = 3 if quick else 10
         phases = phase_breakdown(ekf, mean, cov, y, vis, target_s / 2, repeats)
-        prof = torch_profile(ekf, mean, cov, y, vis)
+        prof = torch_profile(ekf, mean, cov, y, vis, steps)
         nt_ekf = ConstrainedEKF(model, replace(cfg, truncate=False))
-        prof_nt = torch_profile(nt_ekf, mean, cov, y, vis)
+        prof_nt = torch_profile(nt_ekf, mean, cov, y, vis, steps)
         result["profile_B1024_float32"] = {
             "phase_median_s": phases,
             "phase_share": {k: v / phases["sum"] for k, v in phases.items()
@@ -572,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
         print(prof["table"])
 
     result["wall_s"] = time.perf_counter() - t_start
+    result["load_average_end"] = os.getloadavg()
     print(f"\n{'impl':24s} {'dtype':8s} {'B':>5s} {'seq-frames/s':>14s} {'ms/step':>10s} "
           f"{'GFLOP/s':>8s}")
     for r in rows:

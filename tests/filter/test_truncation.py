@@ -475,3 +475,22 @@ def test_non_psd_covariance_raises():
     cov[0, 0, 1] = 0.5  # asymmetric
     with pytest.raises(ValueError, match="cov"):
         truncate(mean, cov, A, b)
+
+
+def test_gradcheck_through_sequential_cuts():
+    """Gradients flow through the in-place constraint-space recursion (for learning noise
+    parameters by differentiating through the filter), checked against finite differences."""
+    g = torch.Generator().manual_seed(3)
+    B, n, K = 3, 5, 4
+    X = torch.randn(B, n, n, generator=g, dtype=torch.float64)
+    Q = (X @ X.mT + torch.eye(n, dtype=torch.float64)).requires_grad_()
+    q = torch.randn(B, n, generator=g, dtype=torch.float64).requires_grad_()
+    A = torch.randn(K, n, generator=g, dtype=torch.float64)
+    b = torch.rand(K, generator=g, dtype=torch.float64) * 0.5
+    lo = b - 2.0  # rows near the mean: every one of them cuts
+
+    def f(q, Q):
+        m, C = truncate(q, 0.5 * (Q + Q.mT), A, b, lo)
+        return m, C
+
+    assert torch.autograd.gradcheck(f, (q, Q))

@@ -105,44 +105,45 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
                    skip_above: float = math.inf) -> tuple[Tensor, Tensor]:
     """Trusting twin of :func:`truncate`; ``A`` (B, K, n), ``b``/``lower`` (B, K) already batched.
 
-    The loop over rows is sequential by definition (each cut sees the previous ones); a row
-    that no batch element needs is skipped whole, which on a tracked hand is most shape rows
-    once the shape has settled.
+    The loop over rows is sequential by definition (each cut sees the previous ones). Work per
+    row is only for the elements the row cuts (gathered), and only on the block of ``G`` that
+    later rows read; a row no element needs costs a handful of ops, which on a tracked hand is
+    most shape rows once the shape has settled.
     """
     B, n = mean.shape
     K = A.shape[1]
     if K == 0:
         return mean, cov
     P0 = cov @ A.mT  # (B, n, K)  Q₀ a_k for every k
-    G = A @ P0  # (B, K, K)  a_iᵀ Q a_k, updated in place of Q
-    G = symmetrize(G)
+    G = symmetrize(A @ P0)  # (B, K, K)  a_iᵀ Q a_k, updated in place of Q
     d = (A @ mean.unsqueeze(-1)).squeeze(-1)  # (B, K)  a_kᵀ q
-    tiny = (torch.finfo(mean.dtype).eps * 1e2) * G.diagonal(dim1=-2, dim2=-1).abs()  # (B, K)
-    rows, betas, gammas = [], [], []
-    zero = mean.new_zeros(B)
+    # a threshold, not a quantity: detached so the in-place updates of G stay autograd-safe
+    tiny = (torch.finfo(mean.dtype).eps * 1e2) * G.diagonal(dim1=-2, dim2=-1).detach().abs()
+    beta = mean.new_zeros(B, K)  # (1 - σ_k²)/s_k², 0 where row k is skipped
+    gamma = mean.new_zeros(B, K)  # μ_k/s_k
+    rows = []
     for k in range(K):
-        g = G[:, k, :]  # (B, K)  row k of the current A Q Aᵀ
+        g = G[:, k, :].clone()  # (B, K)  row k of the current A Q Aᵀ
+        rows.append(g)
         var = g[:, k]  # (B,)  s² = a_kᵀ Q_{k-1} a_k
-        ok = var > tiny[:, k]
-        s = torch.where(ok, var, torch.ones_like(var)).sqrt()
+        s = var.clamp(min=tiny[:, k]).sqrt()
         zu = (b[:, k] - d[:, k]) / s  # (22)
         zl = (lower[:, k] - d[:, k]) / s
-        cut = ok & ((zu <= skip_above) | (-zl <= skip_above))  # the skip rule, two-sided
-        rows.append(g)
-        if not bool(cut.any()):  # no element needs this row: an exact no-op, so skip the work
-            betas.append(zero)
-            gammas.append(zero)
+        cut = (var > tiny[:, k]) & ((zu <= skip_above) | (zl >= -skip_above))  # skip rule
+        idx = cut.nonzero().squeeze(-1)  # the elements that need this row
+        if idx.numel() == 0:  # an exact no-op: skip the row's work entirely
             continue
-        mu, sig2 = truncnorm_moments(zl, zu)  # (23)-(25), interval form
-        beta = torch.where(cut, (1.0 - sig2) / var.clamp(min=tiny[:, k]), zero)  # (B,)
-        gamma = torch.where(cut, mu / s, zero)  # (B,)
-        G = G - beta[:, None, None] * (g.unsqueeze(-1) * g.unsqueeze(-2))  # (B, K, K)
-        d = d + gamma[:, None] * g
-        betas.append(beta)
-        gammas.append(gamma)
-    Gs = torch.stack(rows, 1)  # (B, K, K)  Gs[j, k] = a_kᵀ u_j
-    beta = torch.stack(betas, 1)  # (B, K)
-    gamma = torch.stack(gammas, 1)  # (B, K)
+        sel = slice(None) if idx.numel() == B else idx  # gather only when it saves work
+        mu, sig2 = truncnorm_moments(zl[sel], zu[sel])  # (23)-(25), interval form
+        b_k = (1.0 - sig2) / var[sel]  # (n_cut,)
+        g_k = mu / s[sel]
+        beta[sel, k] = b_k
+        gamma[sel, k] = g_k
+        if k + 1 < K:  # later rows only see the block of rows/columns after k
+            tail = g[sel, k + 1:]  # (n_cut, K-k-1)
+            G[sel, k + 1:, k + 1:] -= b_k[:, None, None] * (tail.unsqueeze(-1) * tail.unsqueeze(-2))
+            d[sel, k + 1:] += g_k[:, None] * tail
+    Gs = torch.stack(rows, 1)  # (B, K, K)  Gs[j, k] = a_kᵀ u_j for k > j
     eye = torch.eye(K, dtype=mean.dtype, device=mean.device)
     M = eye + torch.triu(beta.unsqueeze(-1) * Gs, diagonal=1)  # (B, K, K) unit upper-triangular
     U = torch.linalg.solve_triangular(M, P0, upper=True, left=False, unitriangular=True)  # (B,n,K)

@@ -29,6 +29,9 @@ __all__ = ["truncnorm_moments", "mills_ratio"]
 _SQRT_HALF_PI = math.sqrt(math.pi / 2)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2 * math.pi)
 _INV_SQRT2 = 1.0 / math.sqrt(2)
+# Upper bound after reflection: φ(b_max) is far below the dtype's resolution while
+# M(b_max) = Φ/φ ≈ sqrt(2π) exp(b²/2) still fits (float32: 5e31 < 3e38; float64: 1e266).
+_B_MAX = {torch.float32: 12.0, torch.float64: 35.0, torch.float16: 4.0, torch.bfloat16: 12.0}
 
 
 def mills_ratio(z: Tensor) -> Tensor:
@@ -38,6 +41,11 @@ def mills_ratio(z: Tensor) -> Tensor:
 
 def truncnorm_moments(lo: Tensor, hi: Tensor, min_var: float = 1e-12) -> tuple[Tensor, Tensor]:
     """Mean and variance of N(0, 1) truncated to ``[lo, hi]``.
+
+    One formula for every case (about 40 elementwise ops, which matters: the truncation calls
+    this once per constraint row). After reflecting so that ``a + b <= 0`` the upper bound is
+    clamped (12 in float32, 35 in float64): ``φ`` there is far below the dtype's resolution while
+    ``M(b)`` stays finite, so the Mills-ratio form serves the tail and the straddling case alike.
 
     Args:
         lo: (...) lower bounds in standard deviations; ``-inf`` for none.
@@ -49,34 +57,15 @@ def truncnorm_moments(lo: Tensor, hi: Tensor, min_var: float = 1e-12) -> tuple[T
         ``(mean, var)``, each shaped like ``lo``. Rows with both bounds infinite give (0, 1).
     """
     unbounded = torch.isinf(lo) & torch.isinf(hi)
-    lo = torch.where(unbounded, torch.full_like(lo, -1.0), lo)
-    hi = torch.where(unbounded, torch.full_like(hi, 1.0), hi)
-    flip = (lo + hi) > 0  # reflect so the interval leans left: a + b <= 0
+    flip = (lo + hi) > 0  # reflect so the interval leans left (NaN for unbounded: no flip)
     a = torch.where(flip, -hi, lo)
-    b = torch.where(flip, -lo, hi)
+    b = torch.where(flip, -lo, hi).clamp(max=_B_MAX[lo.dtype])
     a_fin = torch.isfinite(a)
-    a0 = torch.where(a_fin, a, torch.zeros_like(a))  # a·φ(a) -> 0 as a -> -inf
-
-    # Tail branch (b <= 0): Mills-ratio form; sanitise b so the other branch cannot overflow.
-    bt = torch.clamp(b, max=0.0)
-    at = torch.minimum(a, bt)
-    D = torch.where(a_fin, torch.exp(0.5 * (bt * bt - a0 * a0)), torch.zeros_like(a))
-    den = mills_ratio(bt) - mills_ratio(torch.where(a_fin, at, torch.full_like(at, -1.0))) * D
-    den = torch.where(a_fin, den, mills_ratio(bt))
-    mean_t = (D - 1.0) / den
-    ez2_t = 1.0 + (a0 * D - bt) / den
-
-    # Straddling branch (a < -b < 0 < b): direct form, Z >= erf(b/√2) > 0.
-    bs = torch.clamp(b, min=torch.finfo(b.dtype).tiny)
-    Z = 0.5 * (torch.erf(bs * _INV_SQRT2) - torch.erf(a * _INV_SQRT2))
-    phi_a = torch.where(a_fin, _INV_SQRT_2PI * torch.exp(-0.5 * a0 * a0), torch.zeros_like(a))
-    phi_b = _INV_SQRT_2PI * torch.exp(-0.5 * bs * bs)
-    mean_s = (phi_a - phi_b) / Z
-    ez2_s = 1.0 + (a0 * phi_a - bs * phi_b) / Z
-
-    tail = b <= 0
-    mean = torch.where(tail, mean_t, mean_s)
-    var = torch.where(tail, ez2_t, ez2_s) - mean * mean
+    a0 = torch.where(a_fin, a, b)  # sanitised: a = -inf gives exp(0) below, zeroed by a_fin
+    D = torch.exp(0.5 * (b * b - a0 * a0)) * a_fin  # φ(a)/φ(b) ∈ [0, 1]; 0 for a = -inf
+    den = mills_ratio(b) - mills_ratio(a0) * D  # (Φ(b) - Φ(a)) / φ(b)
+    mean = (D - 1.0) / den
+    var = 1.0 + (a0 * D - b) / den - mean * mean
     mean = torch.where(flip, -mean, mean)
     mean = torch.where(unbounded, torch.zeros_like(mean), mean)
     var = torch.where(unbounded, torch.ones_like(var), var.clamp(min_var, 1.0))
