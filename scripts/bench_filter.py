@@ -60,8 +60,20 @@ F64 = torch.float64
 def time_call(fn, target_s: float, repeats: int, min_repeats: int = 3) -> dict:
     """Median seconds per call of ``fn``: ``repeats`` timed blocks of ``inner`` calls each,
     ``inner`` chosen from a calibration call so all blocks together take about ``target_s``.
-    When one call alone exceeds the budget, fewer blocks (at least ``min_repeats``) of one call."""
+    When one call alone exceeds the budget, fewer blocks (at least ``min_repeats``) of one call.
+
+    ``stall_suspected``: a block took over 5x the fastest; on a shared 2-core box that is the
+    signature of OpenMP threads waiting for a descheduled sibling (see the notes).
+    """
+    t0 = time.perf_counter()
     fn()  # warm-up (allocator, lazy tables)
+    warm = time.perf_counter() - t0
+    if warm > 4 * target_s:  # a pathological call: one more and no more
+        t0 = time.perf_counter()
+        fn()
+        one = time.perf_counter() - t0
+        return {"median_s": one, "min_s": one, "max_s": one, "repeats": 1, "inner": 1,
+                "stall_suspected": True, "warmup_s": warm}
     t0 = time.perf_counter()
     fn()
     one = max(time.perf_counter() - t0, 1e-7)
@@ -74,8 +86,10 @@ def time_call(fn, target_s: float, repeats: int, min_repeats: int = 3) -> dict:
         for _ in range(inner):
             fn()
         per_call.append((time.perf_counter() - t0) / inner)
-    return {"median_s": statistics.median(per_call), "min_s": min(per_call),
-            "max_s": max(per_call), "repeats": repeats, "inner": inner}
+    med = statistics.median(per_call)
+    return {"median_s": med, "min_s": min(per_call), "max_s": max(per_call), "repeats": repeats,
+            "inner": inner, "stall_suspected": max(per_call) > 5 * min(per_call)
+            or max(warm, one) > 5 * min(per_call)}
 
 
 def roofline_gflops(repeats: int, size: int = 2048) -> dict:
@@ -92,7 +106,7 @@ def step_flops(n: int, m: int, K: int, cut_rows: float, P: int, J: int, frames: 
                S: int) -> dict:
     """Analytic FLOPs (multiply and add counted separately) of one step for one sequence.
 
-    Counted: every matmul-like product of the step at its dense shapes (2·a·b·c for (a×b)(b×c)),
+    Counted: every matmul-like product of the step at its dense shapes (2abc for (a×b)(b×c)),
     Cholesky m³/3, triangular solves (n_rhs·size² each), and the Jacobian assembly's einsums.
     Not counted: element-wise work (symmetrize, ``where`` masking, truncated-normal moments,
     trig of the model), indexing and copies — small next to the products at these sizes, but
@@ -219,7 +233,8 @@ def tracked_beliefs(model, batch, dtype, cfg: TrackerConfig, seed: int):
     for t in range(WARM_FRAMES):
         mean, cov, _ = ekf.step(mean, cov, y[:, t], batch.visible[:, t], predict=t > 0)
     t = WARM_FRAMES
-    return mean.contiguous(), cov.contiguous(), y[:, t].contiguous(), batch.visible[:, t].contiguous()
+    return (mean.contiguous(), cov.contiguous(), y[:, t].contiguous(),
+            batch.visible[:, t].contiguous())
 
 
 # ------------------------------------------------------------------------------ filterpy peer
@@ -250,7 +265,10 @@ class FilterpyPeer:
         self.cfg = cfg
         self.nh = numpy_hand(MODEL)
         assert (self.nh.n, self.nh.m) == (L.n, obs.m), "NumpyHand and HandModel disagree"
-        F, Q, _, _, _, R = ConstrainedEKF(model, cfg)._tensors(torch.zeros(1, dtype=F64))
+        F = transition_matrix(L, dtype=F64)
+        Q = process_noise(L, cfg, dtype=F64)  # the q block is set per step (quaternion_noise)
+        Ft, Qt, _, _, _, R = ConstrainedEKF(model, cfg)._tensors(torch.zeros(1, dtype=F64))
+        assert torch.equal(F, Ft) and torch.equal(Q, Qt), "tracker F/Q differ from process.py"
         self.F, self.Q, self.R = F.numpy().copy(), Q.numpy().copy(), R.numpy().copy()
         self.qs = L.q
         self.n, self.m = L.n, obs.m
@@ -486,42 +504,7 @@ def main(argv: list[str] | None = None) -> int:
           f"max |cov diff| {guard['max_abs_cov_diff']:.2e} (torchhand f64 no truncation vs "
           f"filterpy, {GUARD_B} sequences)")
 
-    torch.set_num_threads(args.threads)
-    roof = roofline_gflops(repeats=3 if quick else 7)
-    print(f"roof: dense fp32 mm 2048² = {roof['gflops']:.0f} GFLOP/s "
-          f"({args.threads} threads)")
-
-    # --- torch rows
-    kin = model.kinematics
-    chain = kin._tables(mean64)[0]
-    shape_args = dict(n=n, m=m, K=K, P=kin.n_points, J=kin._M.shape[0],
-                      frames=int(getattr(chain, "_num_frames", len(chain.get_frame_names()))),
-                      S=obs.n_lines)
-    rows = []
-    variants = [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64)
-                for B in BATCHES]
-    variants.append(("torchhand_no_truncation", replace(cfg, truncate=False), torch.float32, 1024))
-    for impl, c, dtype, B in variants:
-        ekf = ConstrainedEKF(model, c)
-        mean, cov, y, vis = (v[:B].contiguous() for v in beliefs[dtype])
-        cut, cut_per_seq = count_cut_rows(ekf, mean, cov, y, vis) if c.truncate else (0, 0.0)
-        t = time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats, min_rep)
-        flops = step_flops(cut_rows=cut_per_seq, **shape_args)
-        if not c.truncate:
-            flops["total"] -= flops["truncate"]
-            flops["truncate"] = 0
-        row = {"impl": impl, "dtype": str(dtype)[6:], "B": B,
-               "seq_frames_per_s": B / t["median_s"], **t,
-               "truncation_rows_executed": cut,
-               "truncation_rows_per_sequence": cut_per_seq,
-               "flops_per_seq_frame": flops["total"],
-               "achieved_gflops": flops["total"] * B / t["median_s"] / 1e9}
-        rows.append(row)
-        print(f"  {impl:24s} {row['dtype']:8s} B={B:5d}  {row['seq_frames_per_s']:12,.0f} "
-              f"seq-frames/s  ({t['median_s'] * 1e3:8.3f} ms/step, x{t['inner']}x{t['repeats']}, "
-              f"rows {cut}/{K}, {cut_per_seq:.1f} per seq, {row['achieved_gflops']:.1f} GFLOP/s)")
-
-    # --- filterpy peer on the same B=1024 float64 beliefs (a subset of them is timed)
+    # --- the peer first: it does not use torch threads, and the ratio needs it
     Bp = 1024
     mp, cp, yp, vp = (v[:Bp].numpy() for v in beliefs[torch.float64])
     peer = FilterpyPeer(model, TrackerConfig(iterations=1, truncate=False),
@@ -540,13 +523,79 @@ def main(argv: list[str] | None = None) -> int:
             "repeats": peer_repeats, "inner": 1, "timed_sequences": peer_seqs,
             "median_s_per_sequence_frame": med, "truncation_rows_executed": 0,
             "sequences_with_dropped_rows": peer.n_dropped}
-    rows.append(prow)
     print(f"  {'filterpy':24s} {'float64':8s} B={Bp:5d}  {prow['seq_frames_per_s']:12,.0f} "
           f"seq-frames/s  ({med * 1e6:.1f} µs per sequence-frame, {peer_seqs} sequences "
           f"x{peer_repeats})")
 
+    # --- the roof, and whether the second core is free right now
+    roof1 = roofline_gflops(repeats=3)
+    torch.set_num_threads(args.threads)
+    roof = roofline_gflops(repeats=3 if quick else 7)
+    print(f"roof: dense fp32 mm 2048² = {roof['gflops']:.0f} GFLOP/s ({args.threads} threads; "
+          f"{roof1['gflops']:.0f} on 1 thread)")
+    if args.threads > 1 and roof["gflops"] < 1.3 * roof1["gflops"]:
+        print("WARNING: the extra threads add little to a dense matmul: the other cores are busy; "
+              "multi-threaded small ops may stall (compare with --threads 1).")
+
+    # --- torch rows, the ones the summary needs first (a --quick run has a deadline)
+    kin = model.kinematics
+    chain = kin._tables(mean64)[0]
+    shape_args = dict(n=n, m=m, K=K, P=kin.n_points, J=kin._M.shape[0],
+                      frames=int(getattr(chain, "_num_frames", len(chain.get_frame_names()))),
+                      S=obs.n_lines)
+    nt_cfg = replace(cfg, truncate=False)
+    variants = [("torchhand", cfg, torch.float32, 1024), ("torchhand", cfg, torch.float32, 4096),
+                ("torchhand_no_truncation", nt_cfg, torch.float32, 1024)]
+    variants += [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64)
+                 for B in BATCHES if ("torchhand", cfg, dt, B) not in variants]
+    order = {v: i for i, v in enumerate(
+        [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64) for B in BATCHES]
+        + [variants[2]])}
+    deadline = t_start + 50.0 if quick else math.inf
+    retries = 0 if quick else 2
+    rows, skipped = [], []
+    for impl, c, dtype, B in variants:
+        if time.perf_counter() > deadline:
+            skipped.append(f"{impl} {str(dtype)[6:]} B={B}")
+            continue
+        ekf = ConstrainedEKF(model, c)
+        mean, cov, y, vis = (v[:B].contiguous() for v in beliefs[dtype])
+        cut, cut_per_seq = count_cut_rows(ekf, mean, cov, y, vis) if c.truncate else (0, 0.0)
+        attempts = []
+        for _ in range(1 + retries):  # a stalled measurement is retried, the best one kept
+            attempts.append(time_call(lambda: ekf.step(mean, cov, y, vis), target_s, repeats,
+                                      min_rep))
+            if not attempts[-1]["stall_suspected"]:
+                break
+        t = min(attempts, key=lambda a: a["median_s"])
+        flops = step_flops(cut_rows=cut_per_seq, **shape_args)
+        if not c.truncate:
+            flops["total"] -= flops["truncate"]
+            flops["truncate"] = 0
+        row = {"impl": impl, "dtype": str(dtype)[6:], "B": B,
+               "seq_frames_per_s": B / t["median_s"], **t, "attempts": len(attempts),
+               "truncation_rows_executed": cut,
+               "truncation_rows_per_sequence": cut_per_seq,
+               "flops_per_seq_frame": flops["total"],
+               "achieved_gflops": flops["total"] * B / t["median_s"] / 1e9,
+               "_order": order[(impl, c, dtype, B)]}
+        rows.append(row)
+        print(f"  {impl:24s} {row['dtype']:8s} B={B:5d}  {row['seq_frames_per_s']:12,.0f} "
+              f"seq-frames/s  ({t['median_s'] * 1e3:8.3f} ms/step, x{t['inner']}x{t['repeats']}, "
+              f"rows {cut}/{K}, {cut_per_seq:.1f} per seq, {row['achieved_gflops']:.1f} GFLOP/s)"
+              + ("  STALLED" if t["stall_suspected"] else ""))
+    rows.sort(key=lambda r: r.pop("_order"))
+    rows.append(prow)
+    if skipped:
+        print(f"WARNING: --quick deadline: skipped {', '.join(skipped)}")
+
     def find(impl, dtype, B):
         return next(r for r in rows if (r["impl"], r["dtype"], r["B"]) == (impl, dtype, B))
+
+    if skipped and any(s.startswith(("torchhand float32 B=1024", "torchhand float32 B=4096",
+                                     "torchhand_no_truncation")) for s in skipped):
+        print("ERROR: the rows the summary needs were not measured", file=sys.stderr)
+        return 3
 
     t32 = find("torchhand", "float32", 1024)
     ratio = t32["seq_frames_per_s"] / prow["seq_frames_per_s"]
@@ -565,6 +614,9 @@ def main(argv: list[str] | None = None) -> int:
         "achieved_fraction_of_roof_B4096_float32": r4096["achieved_gflops"] / roof["gflops"],
         "flops_per_seq_frame_B4096_float32": flops4096,
         "roofline": roof,
+        "roofline_1_thread_gflops": roof1["gflops"],
+        "skipped_rows": skipped,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "correctness_guard": guard,
         "model": {"name": MODEL, **shape_args},
         "config": {"tracker": asdict(cfg), "warm_frames": WARM_FRAMES, "seed": SEED},
@@ -590,8 +642,16 @@ def main(argv: list[str] | None = None) -> int:
             "filterpy hidden components are dropped (z, h, H, R reduced to the used rows), with "
             "the tracker's rule: visible and line length >= min_line_px at the prediction.",
             "filterpy uses NumpyHand.h_and_H once per step (h and analytic H from one pass) and a "
-            "NumPy port of quaternion_noise; F, Q, R taken from the tracker; numpy threads left "
-            "at their default.",
+            "NumPy port of quaternion_noise (checked against the torch one); F from "
+            "transition_matrix, Q from process_noise (both checked equal to the tracker's), R the "
+            "tracker's; numpy threads left at their default.",
+            "Setup (synthesis, warm-up tracking, guard) runs on 1 torch thread; timing on "
+            "`threads`. A measurement whose slowest repeat is > 5x its fastest is flagged "
+            "stall_suspected and retried (full run: up to 2 times, the best attempt kept): with "
+            "2 OpenMP threads on a busy 2-core box, parallel regions wait for a descheduled "
+            "sibling, and batched LAPACK-backed ops (solve_triangular, cholesky_solve) can take "
+            "seconds. roofline_1_thread_gflops vs roofline_gflops shows whether the second core "
+            "was free.",
             "torch steps are called as ConstrainedEKF.run calls them (no no_grad / inference "
             "mode; inputs do not require grad).",
             "FLOPs: see step_flops(): dense products, Cholesky, triangular solves and the "
@@ -623,6 +683,12 @@ def main(argv: list[str] | None = None) -> int:
               f"({prof_nt['ops_per_step']:.0f} without truncation)")
         print(prof["table"])
 
+    stalls = [f"{r['impl']} {r['dtype']} B={r['B']}" for r in rows if r.get("stall_suspected")]
+    result["stall_suspected_rows"] = stalls
+    if stalls:
+        print(f"\nWARNING: calls stalled (a repeat > 5x the fastest) in: {', '.join(stalls)}. "
+              f"With {args.threads} threads on a busy 2-core box, OpenMP threads wait for a "
+              "descheduled sibling; rerun, or compare with --threads 1.")
     result["wall_s"] = time.perf_counter() - t_start
     result["load_average_end"] = os.getloadavg()
     print(f"\n{'impl':24s} {'dtype':8s} {'B':>5s} {'seq-frames/s':>14s} {'ms/step':>10s} "

@@ -146,7 +146,8 @@ def update(mean: Tensor, cov: Tensor, y: Tensor, h: BatchedFn, R: Tensor,
 
 def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor, R: Tensor,
                  mask: Tensor | None, residual=None) -> tuple[Tensor, Tensor, UpdateInfo]:
-    """Trusting twin of :func:`update`: ``H`` (B, m, n) and ``R`` (B, m, m) given."""
+    """Trusting twin of :func:`update`: ``H`` (B, m, n) given; ``R`` (B, m, m), or (B, m) for a
+    diagonal R (then ``K R Kᵀ`` is ``(K r) Kᵀ`` and S's masking is elementwise)."""
     B, n = mean.shape
     m = y.shape[-1]
     obs = torch.isfinite(y) & torch.isfinite(y_hat) & torch.isfinite(H).all(-1)  # (B, m)
@@ -157,11 +158,16 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     r = residual(y0, yh0) if residual is not None else y0 - yh0
     r = torch.where(obs, r, torch.zeros_like(r))  # (B, m)
     H = torch.where(obs.unsqueeze(-1), H, torch.zeros_like(H))  # (B, m, n)
-    both = obs.unsqueeze(-1) & obs.unsqueeze(-2)  # (B, m, m)
     eye_m = torch.eye(m, dtype=mean.dtype, device=mean.device)
-    R = torch.where(both, R, torch.zeros_like(R)) + torch.diag_embed((~obs).to(mean.dtype))
+    diag = R.dim() == 2
+    if diag:  # unobserved rows get variance 1 (their H rows are 0, so they decouple)
+        R = torch.where(obs, R, torch.ones_like(R))  # (B, m)
+    else:
+        both = obs.unsqueeze(-1) & obs.unsqueeze(-2)  # (B, m, m)
+        R = torch.where(both, R, torch.zeros_like(R)) + torch.diag_embed((~obs).to(mean.dtype))
     PHt = cov @ H.mT  # (B, n, m)
-    S = symmetrize(H @ PHt + R)  # (B, m, m)
+    HPHt = H @ PHt
+    S = symmetrize(HPHt + torch.diag_embed(R) if diag else HPHt + R)  # (B, m, m)
     L, info = torch.linalg.cholesky_ex(S)
     ok = info == 0
     L = torch.where(ok[:, None, None], L, eye_m)  # a failed element keeps its prediction
@@ -170,7 +176,8 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     K = Kt.mT  # (B, n, m)
     x = mean + (K @ r.unsqueeze(-1)).squeeze(-1)  # (17)
     IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
-    P = symmetrize(IKH @ cov @ IKH.mT + K @ R @ K.mT)  # (18), Joseph form
+    KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
+    P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
     w = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)  # (B, m)  S⁻¹ r
     logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = -0.5 * ((r * w).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))

@@ -146,7 +146,9 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
     Gs = torch.stack(rows, 1)  # (B, K, K)  Gs[j, k] = a_kᵀ u_j for k > j
     eye = torch.eye(K, dtype=mean.dtype, device=mean.device)
     M = eye + torch.triu(beta.unsqueeze(-1) * Gs, diagonal=1)  # (B, K, K) unit upper-triangular
-    U = torch.linalg.solve_triangular(M, P0, upper=True, left=False, unitriangular=True)  # (B,n,K)
+    # U M = P0 solved as Mᵀ Uᵀ = P0ᵀ: the left-sided batched solve is ~7x faster on CPU here
+    U = torch.linalg.solve_triangular(M.mT, P0.mT, upper=False, left=True,
+                                      unitriangular=True).mT  # (B, n, K)
     mean_out = mean + (U @ gamma.unsqueeze(-1)).squeeze(-1)
     cov_out = symmetrize(cov - (U * beta.unsqueeze(-2)) @ U.mT)
     return mean_out, cov_out

@@ -202,6 +202,8 @@ class Kinematics:
             o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
         """
         chain, fidx, M, mask = self._tables(x)
+        col = M.abs().argmax(1)  # (J,) the state entry of each DOF
+        scale = M.gather(1, col[:, None]).squeeze(1)  # (J,)
         T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)  # (L, B, 4, 4)
         p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
         Td = T[chain._dof_frame_indices]  # (J, B, 4, 4)
@@ -211,6 +213,8 @@ class Kinematics:
         rev = torch.linalg.cross(z.unsqueeze(1).expand_as(lever), lever, dim=-1)  # (B, P, J, 3)
         jd = torch.where(chain._dof_is_revolute[None, None, :, None], rev,
                          z.unsqueeze(1).expand_as(lever))
-        jd = jd * mask.T[None, :, :, None]  # (B, P, J, 3)
-        J = torch.einsum("bpjc,jn->bpcn", jd, M)  # (B, P, 3, n)
-        return p, J
+        jd = jd * (mask.T * scale)[None, :, :, None]  # (B, P, J, 3), scaled to state units
+        # each DOF is one state entry times a scale: scatter-add columns instead of a dense
+        # (J, n) matmul (several DOFs may share an entry, e.g. rw in every finger base)
+        J = p.new_zeros(*p.shape, self.layout.n).index_add_(-1, col, jd.transpose(-1, -2))
+        return p, J  # (B, P, 3, n)

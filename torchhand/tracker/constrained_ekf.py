@@ -92,7 +92,7 @@ class ConstrainedEKF:
             r[obs.angle_rows] = cfg.angle_std
             lines = torch.arange(obs.m) >= 2 * obs.n_points
             r[lines & ~obs.angle_rows] = cfg.rho_std
-            self._consts[key] = (F, Q, A, upper, lower, torch.diag(r**2))
+            self._consts[key] = (F, Q, A, upper, lower, r**2)  # R diagonal, as a vector
         return self._consts[key]
 
     def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
@@ -132,7 +132,7 @@ class ConstrainedEKF:
             # h linearised at x_lin, evaluated at the prior mean: h(x_lin) + H (x̄ - x_lin)
             y_lin = y_hat + (H @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H,
-                                            R.expand(B, -1, -1), rows, obs.residual)
+                                            R.expand(B, -1), rows, obs.residual)
         return x_lin, cov, info.log_likelihood
 
     def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
