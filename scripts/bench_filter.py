@@ -269,6 +269,7 @@ class FilterpyPeer:
         Q = process_noise(L, cfg, dtype=F64)  # the q block is set per step (quaternion_noise)
         Ft, Qt, _, _, _, R = ConstrainedEKF(model, cfg)._tensors(torch.zeros(1, dtype=F64))
         assert torch.equal(F, Ft) and torch.equal(Q, Qt), "tracker F/Q differ from process.py"
+        R = torch.diag(R) if R.dim() == 1 else R  # the tracker keeps its diagonal R as a vector
         self.F, self.Q, self.R = F.numpy().copy(), Q.numpy().copy(), R.numpy().copy()
         self.qs = L.q
         self.n, self.m = L.n, obs.m
@@ -411,7 +412,7 @@ def phase_breakdown(ekf: ConstrainedEKF, mean, cov, y, vis, target_s: float, rep
                         -1) & vis
         rows = obs.rows(use)
         y_lin = y_hat + (H @ (xt - xt).unsqueeze(-1)).squeeze(-1)
-        return _update_impl(xt, Pt, y, y_lin, H, R.expand(B, -1, -1), rows, obs.residual)
+        return _update_impl(xt, Pt, y, y_lin, H, R.expand(B, *R.shape), rows, obs.residual)
 
     out = {}
     for name, fn in (("predict", predict), ("truncate", truncate), ("h_and_jacobian", jac),
