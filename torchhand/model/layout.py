@@ -12,6 +12,7 @@ eq. 5: ``t`` and ``q`` follow a random walk). Pose = (t, q, theta, dtheta); shap
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 
 from ..core.errors import ModelFileError
@@ -58,9 +59,10 @@ class ParameterLayout:
         try:
             return self._lookup[name]
         except KeyError:
-            close = [n for n in self.names if n.startswith(name[:2])][:6]
-            raise KeyError(f"unknown parameter {name!r}; known: {', '.join(close) or '...'} "
-                           f"(all: layout.names)") from None
+            close = difflib.get_close_matches(str(name), self.names, n=4, cutoff=0.5)
+            hint = f"did you mean {', '.join(close)}? " if close else ""
+            raise KeyError(f"unknown parameter {name!r}; {hint}(all {self.n}: layout.names)") \
+                from None
 
     def indices(self, names: list[str]) -> list[int]:
         return [self.index(n) for n in names]
