@@ -19,15 +19,6 @@ CAMERAS = {"weak_perspective": torchhand.Camera("weak_perspective"),
            "orthographic": torchhand.Camera("orthographic", 1.5)}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # tiny batched matrices: OpenMP threads only contend on a shared 2-core box
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 _MODELS: dict = {}
 
 

@@ -16,14 +16,6 @@ F64 = torch.float64
 MODELS = ("two_finger", "five_finger")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 _CACHE: dict = {}
 
 
@@ -130,6 +122,14 @@ def _half_ranges_deg(m) -> torch.Tensor:
     return torch.rad2deg(0.5 * (hi - lo))
 
 
+def _smoothing_gap_deg(m, slack_deg: float) -> torch.Tensor:
+    """(J,) how far short of a limit the time smoothing may stop a sweep, plus ``slack_deg``."""
+    mo = Motion()
+    f = mo.cycles[1] / 54
+    shrink = 1 - math.exp(-2 * math.pi**2 * mo.smoothing_frames**2 * f**2)
+    return _half_ranges_deg(m) * shrink + slack_deg
+
+
 @pytest.mark.parametrize("name", MODELS)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_free_joints_sweep_near_both_limits(name, seed):
@@ -145,9 +145,7 @@ def test_free_joints_sweep_near_both_limits(name, seed):
     below, above = _limit_gaps_deg(m, seed)
     free = [j for j, nm in enumerate(m.joint_names) if nm not in coupled_joints(m)]
     assert len(free) >= 2
-    mo = Motion()
-    f = mo.cycles[1] / 54
-    bound = _half_ranges_deg(m) * (1 - math.exp(-2 * math.pi**2 * mo.smoothing_frames**2 * f**2)) + 1.0
+    bound = _smoothing_gap_deg(m, 1.0)
     assert (below[:, free] >= -1e-9).all() and (above[:, free] >= -1e-9).all()
     assert (below[:, free] <= bound[free]).all(), (below[:, free], bound[free])
     assert (above[:, free] <= bound[free]).all(), (above[:, free], bound[free])
@@ -163,36 +161,9 @@ def test_coupled_joints_sweep_near_both_limits(name):
     m = model(name)
     below, above = _limit_gaps_deg(m, 0)
     cj = [j for j, nm in enumerate(m.joint_names) if nm in coupled_joints(m)]
-    mo = Motion()
-    f = mo.cycles[1] / 54
-    bound = _half_ranges_deg(m) * (1 - math.exp(-2 * math.pi**2 * mo.smoothing_frames**2 * f**2)) + 3.0
+    bound = _smoothing_gap_deg(m, 3.0)
     assert (below[:, cj] <= bound[cj]).all(), (below[:, cj], bound[cj])
     assert (above[:, cj] <= bound[cj]).all(), (above[:, cj], bound[cj])
-
-
-@pytest.mark.parametrize("name", MODELS)
-@pytest.mark.parametrize("seed", [0, 1])
-def test_free_joints_sweep_near_both_limits(name, seed):
-    """Joints in no relation with another joint come within a few degrees of both limits.
-
-    Each sweeps its range with a cosine of at most ``Motion.cycles[1]`` cycles over T - 1
-    frames; the Gaussian time smoothing (std ``smoothing_frames``) shrinks a cosine of f cycles
-    per frame by the factor exp(-2π²σ²f²), so a joint may stop short of a limit by
-    half_range (1 - exp(-2π²σ²f²)) (about 5° for a 100° range at 2 cycles in 55 frames) plus
-    a fraction of a degree of sampling.
-    """
-    m = model(name)
-    below, above = _limit_gaps_deg(m, seed)
-    free = [j for j, nm in enumerate(m.joint_names) if nm not in coupled_joints(m)]
-    assert len(free) >= 2
-    mo = Motion()
-    f = mo.cycles[1] / 54
-    bound = _half_ranges_deg(m) * (1 - math.exp(-2 * math.pi**2 * mo.smoothing_frames**2 * f**2)) + 1.0
-    assert (below[:, free] >= -1e-9).all() and (above[:, free] >= -1e-9).all()
-    assert (below[:, free] <= bound[free]).all(), (below[:, free], bound[free])
-    assert (above[:, free] <= bound[free]).all(), (above[:, free], bound[free])
-    if name == "two_finger":  # the abductions span 20°: within a degree or two
-        assert (below[:, free] < 2.0).all() and (above[:, free] < 2.0).all()
 
 
 @pytest.mark.parametrize("name", MODELS)

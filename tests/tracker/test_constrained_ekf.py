@@ -26,15 +26,6 @@ SHAPE_DELTAS = torch.tensor([[3, 2, -2, 2, 3, 1, 2, -2, 0],
                              [-6, -6, -5, -5, -5, -4, -5, -6, 0]], dtype=F64)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # 31x31 batched matrices: OpenMP threads only contend on a shared 2-core box
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def model():
     return torchhand.load_model("two_finger")

@@ -37,8 +37,8 @@ USERS: dict[str, tuple[float, ...]] = {
 
 
 def _default_tracker() -> TrackerConfig:
-    return TrackerConfig(iterations=2, min_line_px=25.0, skip_above=1.0, init_size_std=0.08,
-                         init_length_std=3.0, init_palm_std=3.0)
+    # the tracker's defaults, with lines used only from 25 px (Table 1's lengths are long)
+    return TrackerConfig(min_line_px=25.0)
 
 
 @dataclass(frozen=True)
