@@ -31,7 +31,7 @@ import math
 import torch
 from torch import Tensor
 
-from ..core import as_batched, check_shape, symmetrize
+from ..core import symmetrize
 from ..core.errors import ShapeError
 from ._validate import batched_matrix, check_belief
 from .truncnorm import truncnorm_moments

@@ -16,7 +16,6 @@ out of that element's update only. A line whose predicted segment is shorter tha
 
 from __future__ import annotations
 
-import math
 
 import torch
 from torch import Tensor

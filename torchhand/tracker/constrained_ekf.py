@@ -120,9 +120,9 @@ class ConstrainedEKF:
                                        lower.expand(B, -1), self.config.skip_above)
         obs = self.model.observation
         prior_mean, prior_cov, x_lin = mean, cov, mean
-        for _ in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
+        for it in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
             y_hat, H, ell = obs.value_and_jacobian(x_lin)
-            if _ == 0:  # which lines have a direction is decided once, at the prediction
+            if it == 0:  # which lines have a direction is decided once, at the prediction
                 use = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool,
                                             device=mean.device),
                                  ell >= self.config.min_line_px], -1)  # (B, C)
