@@ -37,8 +37,10 @@ USERS: dict[str, tuple[float, ...]] = {
 
 
 def _default_tracker() -> TrackerConfig:
-    # the tracker's defaults, with lines used only from 25 px (Table 1's lengths are long)
-    return TrackerConfig(min_line_px=25.0)
+    # the tracker's defaults, with lines used only from 25 px (Table 1's lengths are long) and
+    # three Gauss-Newton iterations (the first frames start from a wide prior): chosen on base
+    # seeds 0-2, where 2 iterations left the r13 = 40 user's coverage at 0.885 for seed 1
+    return TrackerConfig(min_line_px=25.0, iterations=3)
 
 
 @dataclass(frozen=True)
