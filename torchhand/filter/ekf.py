@@ -11,7 +11,7 @@ Update (eq. 17, 18), Joseph form so the covariance stays symmetric PSD::
 
     r = y - h(x̄)                (or ``residual(y, h(x̄))``, e.g. wrapped angles)
     S = H P̄ Hᵀ + R               H = ∂h/∂x at x̄
-    K = P̄ Hᵀ S⁻¹                 (Cholesky solve, no inverse)
+    K = P̄ Hᵀ S⁻¹                 (Cholesky factor and its triangular inverse; no general inverse)
     x = x̄ + K r
     P = (I - K H) P̄ (I - K H)ᵀ + K R Kᵀ
 
@@ -171,14 +171,17 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     L, info = torch.linalg.cholesky_ex(S)
     ok = info == 0
     L = torch.where(ok[:, None, None], L, eye_m)  # a failed element keeps its prediction
-    Kt = torch.cholesky_solve(PHt.mT, L)  # (B, m, n)  = S⁻¹ H P̄
+    # S⁻¹ = L⁻ᵀ L⁻¹ with L⁻¹ from one batched triangular solve: on CPU this beats
+    # cholesky_solve (a LAPACK call per matrix) and also whitens the innovation below
+    Li = torch.linalg.solve_triangular(L, eye_m.expand(B, m, m), upper=False)  # (B, m, m)
+    Kt = Li.mT @ (Li @ PHt.mT)  # (B, m, n)  = S⁻¹ H P̄
     Kt = torch.where(ok[:, None, None], Kt, torch.zeros_like(Kt))
     K = Kt.mT  # (B, n, m)
     x = mean + (K @ r.unsqueeze(-1)).squeeze(-1)  # (17)
     IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
     KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
     P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
-    w = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)  # (B, m)  S⁻¹ r
+    z = (Li @ r.unsqueeze(-1)).squeeze(-1)  # (B, m)  whitened innovation, |z|² = rᵀ S⁻¹ r
     logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-    ll = -0.5 * ((r * w).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
+    ll = -0.5 * ((z * z).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
     return x, P, UpdateInfo(r, S, K, ll, obs, ok)
