@@ -178,6 +178,17 @@ class Kinematics:
             self._cache[key] = (chain, fidx, M, mask)
         return self._cache[key]
 
+    def _pairs(self, chain, mask: Tensor, M: Tensor):
+        """Index tables of the (point, DOF) pairs that move: point, DOF, state column, scale,
+        is-revolute; cached per dtype/device with the chain."""
+        key = ("pairs", M.dtype, M.device)
+        if key not in self._cache:
+            pp, jj = mask.T.nonzero(as_tuple=True)  # (Q,), (Q,)
+            col_j = M.abs().argmax(1)  # (J,) the state entry of each DOF
+            scale_j = M.gather(1, col_j[:, None]).squeeze(1)  # (J,)
+            self._cache[key] = (pp, jj, col_j[jj], scale_j[jj], chain._dof_is_revolute[jj])
+        return self._cache[key]
+
     def points(self, x: Tensor) -> Tensor:
         """Palm-frame positions of all points.
 
@@ -202,19 +213,21 @@ class Kinematics:
             o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
         """
         chain, fidx, M, mask = self._tables(x)
-        col = M.abs().argmax(1)  # (J,) the state entry of each DOF
-        scale = M.gather(1, col[:, None]).squeeze(1)  # (J,)
+        pp, jj, col, scale, rev = self._pairs(chain, mask, M)
         T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)  # (L, B, 4, 4)
         p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
         Td = T[chain._dof_frame_indices]  # (J, B, 4, 4)
         z = (Td[..., :3, :3] @ chain.axes[:, None, :, None]).squeeze(-1).transpose(0, 1)  # (B,J,3)
         o = Td[..., :3, 3].transpose(0, 1)  # (B, J, 3)
-        lever = p.unsqueeze(2) - o.unsqueeze(1)  # (B, P, J, 3)
-        rev = torch.linalg.cross(z.unsqueeze(1).expand_as(lever), lever, dim=-1)  # (B, P, J, 3)
-        jd = torch.where(chain._dof_is_revolute[None, None, :, None], rev,
-                         z.unsqueeze(1).expand_as(lever))
-        jd = jd * (mask.T * scale)[None, :, :, None]  # (B, P, J, 3), scaled to state units
-        # each DOF is one state entry times a scale: scatter-add columns instead of a dense
-        # (J, n) matmul (several DOFs may share an entry, e.g. rw in every finger base)
-        J = p.new_zeros(*p.shape, self.layout.n).index_add_(-1, col, jd.transpose(-1, -2))
+        # only the (point, DOF) pairs where the DOF moves the point (~1/6 of all pairs)
+        zj = z[:, jj]  # (B, Q, 3)
+        lever = p[:, pp] - o[:, jj]  # (B, Q, 3)
+        jd = torch.where(rev[None, :, None], torch.linalg.cross(zj, lever, dim=-1), zj)
+        jd = jd * scale[None, :, None]  # (B, Q, 3), in state units
+        # each DOF is one state entry times a scale: scatter-add into (point, state) columns
+        # (several DOFs may share an entry, e.g. rw in every finger base)
+        B, P = p.shape[:2]
+        n = self.layout.n
+        J = p.new_zeros(B, P * n, 3).index_add_(1, pp * n + col, jd)  # (B, P*n, 3)
+        J = J.view(B, P, n, 3).transpose(-1, -2)
         return p, J  # (B, P, 3, n)
