@@ -149,7 +149,6 @@ class Kinematics:
         self._axes = np.stack([axes[jn] for jn in pk_names])  # (J, 3) exact
         self._offsets = offsets
         self._frame_names = frames
-        self._chain32 = chain
         self._cache: dict[tuple, tuple] = {}
 
     @property

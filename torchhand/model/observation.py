@@ -121,9 +121,25 @@ class HandObservation:
 
     def usable(self, x: Tensor) -> Tensor:
         """(B, C) bool: False for lines too short at ``x`` to have a direction."""
-        ell = self.segment_lengths(x)
-        ok_pts = torch.ones(x.shape[0], self.n_points, dtype=torch.bool, device=x.device)
-        return torch.cat([ok_pts, ell >= self.min_line_px], -1)
+        return self.usable_from_lengths(self.segment_lengths(x))
+
+    def usable_from_lengths(self, ell: Tensor, min_line_px: float | None = None) -> Tensor:
+        """(B, S) segment lengths -> (B, C) bool: points always, lines from ``min_line_px``
+        (default: this observation's ``min_line_px``)."""
+        thr = self.min_line_px if min_line_px is None else min_line_px
+        ok_pts = torch.ones(ell.shape[0], self.n_points, dtype=torch.bool, device=ell.device)
+        return torch.cat([ok_pts, ell >= thr], -1)
+
+    def row_std(self, point_std: float, angle_std: float, rho_std: float,
+                dtype=torch.float64, device=None) -> Tensor:
+        """(m,) noise std of every row: ``point_std`` (px) on point coordinates, ``angle_std``
+        (radians) on line angles α, ``rho_std`` (px) on line distances ρ."""
+        std = torch.full((self.m,), point_std, dtype=dtype, device=device)
+        lines = torch.arange(self.m, device=device) >= 2 * self.n_points
+        ang = self.angle_rows.to(std.device)
+        std[ang] = angle_std
+        std[lines & ~ang] = rho_std
+        return std
 
     # ------------------------------------------------------------------------------- jacobian
     def value_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:

@@ -192,13 +192,9 @@ def observe(model: HandModel, x: Tensor, generator: torch.Generator, point_std: 
     obs = model.observation
     flat = x.reshape(B * T, n)
     y_clean = obs(flat)
-    std = torch.full((obs.m,), point_std, dtype=x.dtype)
-    std[obs.angle_rows] = math.radians(angle_std_deg)
-    line_rows = torch.arange(obs.m) >= 2 * obs.n_points
-    std[line_rows & ~obs.angle_rows] = rho_std
+    std = obs.row_std(point_std, math.radians(angle_std_deg), rho_std, dtype=x.dtype)
     noise = torch.randn(y_clean.shape, generator=generator, dtype=torch.float64).to(x.dtype) * std
-    y = obs.residual(y_clean + noise, torch.zeros_like(y_clean))  # wraps the angle rows
-    y = torch.where(obs.angle_rows, y, y_clean + noise)
+    y = obs.residual(y_clean + noise, torch.zeros_like(y_clean))  # wraps the angle rows only
     visible = obs.usable(flat)
     if drop_prob > 0:
         keep = torch.rand(visible.shape, generator=generator, dtype=torch.float64) >= drop_prob

@@ -88,10 +88,7 @@ class ConstrainedEKF:
             F = transition_matrix(L, **kw)
             Q = process_noise(L, cfg, **kw)
             A, upper, lower = self.model.constraints.tensors(like)
-            r = torch.full((obs.m,), cfg.point_std, **kw)
-            r[obs.angle_rows] = cfg.angle_std
-            lines = torch.arange(obs.m) >= 2 * obs.n_points
-            r[lines & ~obs.angle_rows] = cfg.rho_std
+            r = obs.row_std(cfg.point_std, cfg.angle_std, cfg.rho_std, **kw)
             self._consts[key] = (F, Q, A, upper, lower, r**2)  # R diagonal, as a vector
         return self._consts[key]
 
@@ -123,9 +120,7 @@ class ConstrainedEKF:
         for it in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
             y_hat, H, ell = obs.value_and_jacobian(x_lin)
             if it == 0:  # which lines have a direction is decided once, at the prediction
-                use = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool,
-                                            device=mean.device),
-                                 ell >= self.config.min_line_px], -1)  # (B, C)
+                use = obs.usable_from_lengths(ell, self.config.min_line_px)  # (B, C)
                 if visible is not None:
                     use = use & visible
                 rows = obs.rows(use)
