@@ -45,12 +45,14 @@ from torchhand.reference.numpy_hand import numpy_hand, quat_matrix
 from torchhand.synth import synthesize
 from torchhand.tracker import (ConstrainedEKF, TrackerConfig, initial_belief, process_noise,
                                transition_matrix)
+from torchhand.tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from torchhand.tracker.process import quaternion_noise
 
 MODEL = "two_finger"
 WARM_FRAMES = 10  # frames tracked before the timed frame
 SEED = 20261213
 BATCHES = (1, 64, 1024, 4096)
+HYP_B, HYP_H = 256, 8  # the multi-hypothesis row: B sequences x H hypotheses each
 GUARD_B = 8
 GUARD_TOL = 1e-6
 F64 = torch.float64
@@ -235,6 +237,35 @@ def tracked_beliefs(model, batch, dtype, cfg: TrackerConfig, seed: int):
     t = WARM_FRAMES
     return (mean.contiguous(), cov.contiguous(), y[:, t].contiguous(),
             batch.visible[:, t].contiguous())
+
+
+def hypotheses_row(model, cfg: TrackerConfig, belief, target_s: float, repeats: int,
+                   min_rep: int, retries: int) -> dict:
+    """One MultiHypothesisEKF.step for HYP_B sequences with all HYP_H slots live.
+
+    Slot h of sequence b holds the tracked belief of sequence b with its joint angles moved by
+    a few degrees (distinct hypotheses of one sequence, all seeing that sequence's frame), so
+    the spawn, rejection and merge stages do their full work.
+    """
+    mean, cov, y, vis = (v[:HYP_B] for v in belief)
+    L = model.layout
+    g = torch.Generator().manual_seed(SEED + 3)
+    hs = HypothesisSet.from_belief(mean, cov, HYP_H)
+    jitter = torch.randn(HYP_B, HYP_H, L.theta.stop - L.theta.start, generator=g) * math.radians(3)
+    jitter[:, 0] = 0
+    hs.mean[..., L.theta] += jitter.to(mean.dtype)
+    hs.active[:] = True
+    hs.log_weight[:] = -math.log(HYP_H)
+    mh = MultiHypothesisEKF(model, replace(cfg, hypotheses=HYP_H))
+    attempts = []
+    for _ in range(1 + retries):
+        attempts.append(time_call(lambda: mh.step(hs, y, vis), target_s, repeats, min_rep))
+        if not attempts[-1]["stall_suspected"]:
+            break
+    t = min(attempts, key=lambda a: a["median_s"])
+    return {"impl": "torchhand_hypotheses", "dtype": "float32", "B": HYP_B, "H": HYP_H,
+            "hypothesis_frames_per_s": HYP_B * HYP_H / t["median_s"],
+            "seq_frames_per_s": HYP_B / t["median_s"], **t, "attempts": len(attempts)}
 
 
 # ------------------------------------------------------------------------------ filterpy peer
@@ -546,12 +577,13 @@ def main(argv: list[str] | None = None) -> int:
                       S=obs.n_lines)
     nt_cfg = replace(cfg, truncate=False)
     variants = [("torchhand", cfg, torch.float32, 1024), ("torchhand", cfg, torch.float32, 4096),
-                ("torchhand_no_truncation", nt_cfg, torch.float32, 1024)]
+                ("torchhand_no_truncation", nt_cfg, torch.float32, 1024),
+                ("torchhand", cfg, torch.float32, HYP_B * HYP_H)]
     variants += [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64)
                  for B in BATCHES if ("torchhand", cfg, dt, B) not in variants]
     order = {v: i for i, v in enumerate(
         [("torchhand", cfg, dt, B) for dt in (torch.float32, torch.float64) for B in BATCHES]
-        + [variants[2]])}
+        + [variants[2], variants[3]])}
     deadline = t_start + 50.0 if quick else math.inf
     retries = 0 if quick else 2
     rows, skipped = [], []
@@ -587,6 +619,16 @@ def main(argv: list[str] | None = None) -> int:
               + ("  STALLED" if t["stall_suspected"] else ""))
     rows.sort(key=lambda r: r.pop("_order"))
     rows.append(prow)
+    hyp_row = None
+    if time.perf_counter() <= deadline + 30:
+        hyp_row = hypotheses_row(model, cfg, beliefs[torch.float32], target_s, repeats, min_rep,
+                                 retries)
+        rows.append(hyp_row)
+        print(f"  {'torchhand_hypotheses':24s} {'float32':8s} B={HYP_B:5d} x H={HYP_H}  "
+              f"{hyp_row['hypothesis_frames_per_s']:12,.0f} hypothesis-frames/s  "
+              f"({hyp_row['median_s'] * 1e3:8.3f} ms/step)")
+    else:
+        skipped.append(f"torchhand_hypotheses float32 B={HYP_B} H={HYP_H}")
     if skipped:
         print(f"WARNING: --quick deadline: skipped {', '.join(skipped)}")
 
@@ -604,8 +646,11 @@ def main(argv: list[str] | None = None) -> int:
     nt = find("torchhand_no_truncation", "float32", 1024)
     flops4096 = step_flops(cut_rows=r4096["truncation_rows_per_sequence"], **shape_args)
 
+    flat = find("torchhand", "float32", HYP_B * HYP_H)
     result = {
         "rows": [{k: v for k, v in r.items()} for r in rows],
+        "hypotheses_B256_H8_per_hypothesis_frame_slowdown_vs_B2048":
+            (flat["seq_frames_per_s"] / hyp_row["hypothesis_frames_per_s"]) if hyp_row else None,
         "ratio_vs_filterpy_B1024_float32": ratio,
         "roofline_gflops": roof["gflops"],
         "achieved_gflops_B4096_float32": r4096["achieved_gflops"],
@@ -705,6 +750,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{r4096['achieved_gflops']:.1f} GFLOP/s "
           f"({100 * result['achieved_fraction_of_roof_B4096_float32']:.1f} % of the roof; "
           f"{flops4096['total'] / 1e3:.0f} kFLOP per sequence-frame)")
+    if hyp_row:
+        print(f"hypotheses: B={HYP_B} x H={HYP_H} runs "
+              f"{hyp_row['hypothesis_frames_per_s']:,.0f} hypothesis-frames/s vs the plain step "
+              f"at B={HYP_B * HYP_H} {flat['seq_frames_per_s']:,.0f}: "
+              f"{result['hypotheses_B256_H8_per_hypothesis_frame_slowdown_vs_B2048']:.2f}x "
+              f"slower per hypothesis-frame (goal <= 1.5x)")
     print(f"wall {result['wall_s']:.1f} s")
     with open(args.json, "w") as fh:
         json.dump(result, fh, indent=2)

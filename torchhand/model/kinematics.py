@@ -201,6 +201,32 @@ class Kinematics:
         T = chain.forward_kinematics_tensor(x @ M.T)  # (L, B, 4, 4)
         return T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
 
+    def points_and_joint_axes(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Positions of all points and the palm-frame axis of every joint angle, one FK call.
+
+        Args:
+            x: (B, n).
+
+        Returns:
+            ``(p (B, P, 3), origin (B, J, 3), axis (B, J, 3))``; joint ``k`` is the state's
+            ``theta`` entry ``k``; ``axis`` is a unit vector. Not differentiable (geometry for
+            decisions, like the ambiguity test).
+        """
+        chain, fidx, M, _ = self._tables(x)
+        key = ("theta_dofs", x.device)
+        if key not in self._cache:
+            col = M.abs().argmax(1)  # (Jdof,) state entry of each DOF
+            th = self.layout.theta
+            dof = torch.stack([(col == th.start + k).nonzero()[0, 0]
+                               for k in range(th.stop - th.start)])
+            self._cache[key] = dof
+        dof = self._cache[key]
+        T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)
+        p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
+        Td = T[chain._dof_frame_indices[dof]]  # (J, B, 4, 4)
+        axis = (Td[..., :3, :3] @ chain.axes[dof][:, None, :, None]).squeeze(-1)
+        return p, Td[..., :3, 3].transpose(0, 1), axis.transpose(0, 1)
+
     def points_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Positions and their geometric Jacobian w.r.t. the state.
 

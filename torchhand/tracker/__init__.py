@@ -2,7 +2,8 @@
 
 from .config import TrackerConfig
 from .constrained_ekf import ConstrainedEKF, Track, initial_belief
+from .hypotheses import HypothesisSet, MultiHypothesisEKF, MultiTrack
 from .process import process_noise, transition_matrix
 
 __all__ = ["TrackerConfig", "ConstrainedEKF", "Track", "initial_belief", "transition_matrix",
-           "process_noise"]
+           "process_noise", "HypothesisSet", "MultiHypothesisEKF", "MultiTrack"]

@@ -39,6 +39,19 @@ class TrackerConfig:
     """Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule)."""
     min_line_px: float = 20.0
     """Lines whose predicted segment is shorter than this are not used (no direction)."""
+    hypotheses: int = 8
+    """Capacity H of the multi-hypothesis tracker: mirror-depth branches kept per sequence."""
+    ambiguity_below: float = 0.3
+    """Eq. 28 threshold: a link whose image barely moves with its root joint,
+    ``‖∂(image of its end)/∂θ‖ / |link| < ambiguity_below`` (the sine of its angle to the depth
+    turning point, for an axis in the image plane), spawns its mirror branch."""
+    reject_below: float = 3.0
+    """A hypothesis is dropped when, after its update, some constraint's normalised distance
+    ``c_k`` is below ``-reject_below`` (a violation of more than that many σ)."""
+    merge_distance: float = 1.0
+    """Hypotheses closer than this Mahalanobis distance are merged (the lighter is absorbed)."""
+    prune_weight: float = 1e-4
+    """A hypothesis whose weight falls below this fraction of the best one's is dropped."""
     init_translation_std: float = 3.0
     """px, initial std of the wrist."""
     init_quat_std: float = 0.01
@@ -64,6 +77,9 @@ class TrackerConfig:
         if not (isinstance(self.iterations, int) and self.iterations >= 1):
             raise ValueError(f"TrackerConfig.iterations: expected an int >= 1, got "
                              f"{self.iterations!r}")
+        if not (isinstance(self.hypotheses, int) and self.hypotheses >= 1):
+            raise ValueError(f"TrackerConfig.hypotheses: expected an int >= 1, got "
+                             f"{self.hypotheses!r}")
         if not self.skip_above > 0:
             raise ValueError(f"TrackerConfig.skip_above: expected > 0, got {self.skip_above!r}")
 

@@ -92,26 +92,29 @@ class ConstrainedEKF:
             self._consts[key] = (F, Q, A, upper, lower, r**2)  # R diagonal, as a vector
         return self._consts[key]
 
-    def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
-             predict: bool = True) -> tuple[Tensor, Tensor, Tensor]:
-        """One frame for the batch.
+    def predict(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+        """The motion model (eqs. 3, 5): ``(B, n), (B, n, n)`` -> the prediction."""
+        F, Q, *_ = self._tensors(mean)
+        B = mean.shape[0]
+        Qb = Q.expand(B, -1, -1).clone()
+        qs = self.model.layout.q
+        Qb[:, qs, qs] = quaternion_noise(mean[:, qs], self.config)
+        return _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
+
+    def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        """Truncate a prediction by the constraints, then the (iterated) update with ``y``.
 
         Args:
-            mean: (B, n); cov: (B, n, n) the previous posterior (or the prior with
-                ``predict=False``).
+            mean: (B, n); cov: (B, n, n) the prediction.
             y: (B, m) observations (NaN = not observed).
             visible: (B, C) bool component visibility, or None.
 
         Returns:
             ``(mean, cov, log_likelihood (B,))``.
         """
-        F, Q, A, upper, lower, R = self._tensors(mean)
+        _, _, A, upper, lower, R = self._tensors(mean)
         B = mean.shape[0]
-        if predict:
-            Qb = Q.expand(B, -1, -1).clone()
-            qs = self.model.layout.q
-            Qb[:, qs, qs] = quaternion_noise(mean[:, qs], self.config)
-            mean, cov = _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
         if self.config.truncate and A.shape[0]:
             mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
                                        lower.expand(B, -1), self.config.skip_above)
@@ -129,6 +132,28 @@ class ConstrainedEKF:
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H,
                                             R.expand(B, -1), rows, obs.residual)
         return x_lin, cov, info.log_likelihood
+
+    def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
+             predict: bool = True) -> tuple[Tensor, Tensor, Tensor]:
+        """One frame for the batch: :meth:`predict` (unless ``predict=False``, for a prior
+        that is already the first frame's), then :meth:`correct`.
+
+        Args:
+            mean: (B, n); cov: (B, n, n) the previous posterior (or the prior).
+            y: (B, m) observations (NaN = not observed).
+            visible: (B, C) bool component visibility, or None.
+
+        Returns:
+            ``(mean, cov, log_likelihood (B,))``.
+        """
+        if predict:
+            mean, cov = self.predict(mean, cov)
+        return self.correct(mean, cov, y, visible)
+
+    def constraint_rows(self, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(A (K, n), upper (K,), lower (K,))`` in ``like``'s dtype and device."""
+        _, _, A, upper, lower, _ = self._tensors(like)
+        return A, upper, lower
 
     def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
             keep_cov: bool = True) -> Track:

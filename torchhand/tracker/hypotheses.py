@@ -1,0 +1,330 @@
+"""Multiple hypotheses for the mirror-depth ambiguity (digest §5), batched with the sequences.
+
+Every sequence holds a fixed number ``H`` of hypothesis slots in the same tensors:
+``mean (B, H, n)``, ``cov (B, H, n, n)``, ``active (B, H)`` and ``log_weight (B, H)``. One frame,
+for all B·H slots at once::
+
+    predict                                   the constrained EKF's motion model
+    spawn     eq. 28 per link at the prediction; the mirror (root joint reflected about the
+              depth turning point, its velocity reversed, covariance reflected alike) goes
+              into a free slot, or replaces a less probable hypothesis when the set is full
+    correct   truncate by the constraints, then the (iterated) update; weight *= likelihood
+    reject    a hypothesis with some c_k < -reject_below after its update is dropped
+              (digest §5 step 5); a sequence always keeps at least its least violating one
+    merge     a hypothesis within merge_distance (Mahalanobis) of a more probable one is
+              absorbed by it (weights add); weights far below the best are pruned
+
+Inactive slots carry a copy of the sequence's best hypothesis so the batched algebra stays
+finite; their results are ignored. With ``H = 1`` nothing is ever spawned, rejected or merged
+and a frame is exactly the constrained EKF's.
+
+Choices the paper leaves open: a new branch takes half of its parent's weight (the two
+project alike, so the data cannot prefer either until a constraint or a child link does); the
+reported estimate is the most probable hypothesis; the truncation of a branch happens at its
+next prediction, as for every hypothesis (the paper truncates survivors right after the
+update on the branching path).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..core import check_shape
+from ..model.hand import HandModel
+from ..model.mirror import MirrorParts
+from .config import TrackerConfig
+from .constrained_ekf import ConstrainedEKF
+
+__all__ = ["HypothesisSet", "MultiHypothesisEKF", "MultiTrack"]
+
+
+@dataclass
+class HypothesisSet:
+    """H hypothesis slots for each of B sequences."""
+
+    mean: Tensor  # (B, H, n)
+    cov: Tensor  # (B, H, n, n)
+    active: Tensor  # (B, H) bool
+    log_weight: Tensor  # (B, H), normalised over the active slots; -inf where inactive
+
+    @classmethod
+    def from_belief(cls, mean: Tensor, cov: Tensor, capacity: int) -> "HypothesisSet":
+        """One active hypothesis per sequence from ``mean (B, n)``, ``cov (B, n, n)``."""
+        B = mean.shape[0]
+        active = torch.zeros(B, capacity, dtype=torch.bool, device=mean.device)
+        active[:, 0] = True
+        logw = torch.full((B, capacity), -math.inf, dtype=mean.dtype, device=mean.device)
+        logw[:, 0] = 0.0
+        return cls(mean.unsqueeze(1).expand(-1, capacity, -1).clone(),
+                   cov.unsqueeze(1).expand(-1, capacity, -1, -1).clone(), active, logw)
+
+    @property
+    def best(self) -> Tensor:
+        """(B,) slot of the most probable hypothesis."""
+        return self.log_weight.argmax(1)
+
+    @property
+    def n_live(self) -> Tensor:
+        """(B,) number of active hypotheses."""
+        return self.active.sum(1)
+
+
+@dataclass
+class MultiTrack:
+    """The multi-hypothesis tracker's output over T frames.
+
+    ``mean``/``cov`` are the most probable hypothesis per frame; ``spawned`` and ``rejected``
+    mark the frames where a branch was created or dropped by a constraint, so a user sees where
+    the tracker was unsure. ``hyp_*`` hold every slot when the run was asked to keep them.
+    """
+
+    mean: Tensor  # (B, T, n)
+    cov: Tensor  # (B, T, n, n)
+    log_likelihood: Tensor  # (B, T) of the best hypothesis' observation
+    n_live: Tensor  # (B, T) int
+    spawned: Tensor  # (B, T) int, branches created in that frame
+    rejected: Tensor  # (B, T) int, hypotheses dropped by a constraint in that frame
+    hyp_mean: Tensor | None = None  # (B, T, H, n)
+    hyp_std: Tensor | None = None  # (B, T, H, n)
+    hyp_weight: Tensor | None = None  # (B, T, H), 0 where inactive
+
+    @property
+    def std(self) -> Tensor:
+        """(B, T, n) marginal standard deviations of the reported estimate."""
+        return self.cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt()
+
+
+def _gather_slots(x: Tensor, idx: Tensor) -> Tensor:
+    """x (B, H, ...) at slots idx (B, H') -> (B, H', ...)."""
+    shape = idx.shape + x.shape[2:]
+    return x.gather(1, idx.reshape(idx.shape + (1,) * (x.dim() - 2)).expand(shape))
+
+
+class MultiHypothesisEKF:
+    """The constrained EKF over a set of mirror-depth hypotheses per sequence.
+
+    Args:
+        model: the hand.
+        config: tracker settings; ``hypotheses`` is the capacity H, ``ambiguity_below``,
+            ``reject_below``, ``merge_distance`` and ``prune_weight`` steer the set.
+    """
+
+    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig()):
+        self.model, self.config = model, config
+        self.ekf = ConstrainedEKF(model, config)
+        self.parts = MirrorParts(model)
+
+    @property
+    def capacity(self) -> int:
+        return self.config.hypotheses
+
+    # ------------------------------------------------------------------------------ spawning
+    def spawn(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor]:
+        """Mirror branches of the predicted hypotheses into the set; returns the new set and
+        (B,) the number spawned."""
+        cfg, L = self.config, self.model.layout
+        B, H, n = hs.mean.shape
+        S = self.parts.S
+        if S == 0:
+            return hs, torch.zeros(B, dtype=torch.long, device=hs.mean.device)
+        flat = hs.mean.reshape(B * H, n)
+        an = self.parts.analyse(flat)  # (BH, S)
+        th = self.parts.theta.to(flat.device) + L.theta.start  # (S,) state index of each root
+        dth = th - L.theta.start + L.dtheta.start
+        cov = hs.cov.reshape(B * H, n, n)
+        # distance of the mirror from its parent in the (θ, θ̇) block: Δ = (δ, -2θ̇)
+        P_tt = cov[:, th, th]  # (BH, S)
+        P_td = cov[:, th, dth]
+        P_dd = cov[:, dth, dth]
+        d0, d1 = an.delta, -2 * flat[:, dth]
+        det = (P_tt * P_dd - P_td**2).clamp(min=1e-30)
+        maha2 = (P_dd * d0**2 - 2 * P_td * d0 * d1 + P_tt * d1**2) / det
+        cand = (hs.active.reshape(B * H, 1) & an.valid & (an.ambiguity < cfg.ambiguity_below)
+                & (maha2 > cfg.merge_distance**2))
+        # a mirror that already violates a constraint by far would be rejected at once
+        A, upper, lower = self.ekf.constraint_rows(flat)
+        proj = flat @ A.T  # (BH, K)
+        s = ((cov @ A.T) * A.T).sum(1).clamp(min=1e-30).sqrt()  # (BH, K), parent's σ along a_k
+        proj_m = proj.unsqueeze(1) + an.delta.unsqueeze(-1) * A[:, th].T.unsqueeze(0)  # (BH,S,K)
+        c_m = torch.minimum(upper - proj_m, proj_m - lower) / s.unsqueeze(1)
+        cand = cand & (c_m.amin(-1) >= -cfg.reject_below)
+        # pool = existing hypotheses ∪ candidate mirrors; keep the H most probable, existing
+        # ones first at equal weight (a branch has half its parent's weight)
+        parent_w = hs.log_weight.reshape(B, H, 1).expand(B, H, S)
+        mirror_w = torch.where(cand.reshape(B, H, S), parent_w - math.log(2.0), -math.inf)
+        prio = torch.cat([torch.where(hs.active, hs.log_weight, -math.inf),
+                          mirror_w.reshape(B, H * S) - 1e-9], 1)  # (B, H + HS)
+        top = prio.topk(H, dim=1).indices
+        chosen = torch.zeros_like(prio, dtype=torch.bool).scatter_(
+            1, top, torch.isfinite(prio.gather(1, top)))
+        keep, mir = chosen[:, :H], chosen[:, H:]  # (B, H), (B, HS)
+        n_new = mir.sum(1)
+        # existing survivors stay in their slots; chosen mirrors fill the others in order
+        free_order = torch.sort((~keep).to(torch.int8), dim=1, descending=True, stable=True).indices
+        mir_order = torch.sort(mir.to(torch.int8), dim=1, descending=True, stable=True).indices
+        j = torch.arange(H, device=flat.device).expand(B, H)
+        filled = j < n_new.unsqueeze(1)  # (B, H) the j-th free slot gets the j-th mirror
+        src = mir_order[:, :H]  # (B, H) pool index (within the mirrors) of the j-th mirror
+        slot_parent = torch.arange(H, device=flat.device).expand(B, H).clone()
+        slot_part = torch.full((B, H), -1, dtype=torch.long, device=flat.device)
+        dump = torch.full((B, H), H, dtype=torch.long, device=flat.device)
+        tgt = torch.where(filled, free_order, dump)  # (B, H) slot index, H = nowhere
+        par_buf = torch.cat([slot_parent, slot_parent[:, :1]], 1)
+        part_buf = torch.cat([slot_part, slot_part[:, :1]], 1)
+        par_buf.scatter_(1, tgt, src // S)
+        part_buf.scatter_(1, tgt, src % S)
+        slot_parent, slot_part = par_buf[:, :H], part_buf[:, :H]
+        active = keep | (slot_part >= 0)
+        # inactive slots copy the best hypothesis (finite algebra, ignored results)
+        best = hs.best.unsqueeze(1).expand(B, H)
+        slot_parent = torch.where(active, slot_parent, best)
+        is_m = slot_part >= 0
+        mean = _gather_slots(hs.mean, slot_parent)  # (B, H, n)
+        cov = _gather_slots(hs.cov, slot_parent)
+        part = slot_part.clamp(min=0)
+        delta = _gather_slots(an.delta.reshape(B, H, S), slot_parent).gather(
+            2, part.unsqueeze(-1)).squeeze(-1)  # (B, H)
+        ti, di = th[part], dth[part]  # (B, H) state indices of the reflected entries
+        sign = torch.ones_like(mean)
+        neg = torch.where(is_m, -1.0, 1.0).to(mean.dtype).unsqueeze(-1)
+        sign.scatter_(2, ti.unsqueeze(-1), neg).scatter_(2, di.unsqueeze(-1), neg)
+        theta_new = mean.gather(2, ti.unsqueeze(-1)).squeeze(-1) + torch.where(is_m, delta, 0.0)
+        mean = mean * sign
+        mean.scatter_(2, ti.unsqueeze(-1), theta_new.unsqueeze(-1))
+        cov = cov * sign.unsqueeze(-1) * sign.unsqueeze(-2)
+        # weights: a parent with c chosen children shares its weight with them equally
+        children = torch.zeros(B, H, dtype=mean.dtype, device=mean.device).scatter_add_(
+            1, slot_parent, is_m.to(mean.dtype))
+        lw = hs.log_weight.gather(1, slot_parent) - torch.log1p(children.gather(1, slot_parent))
+        lw = torch.where(active, lw, -math.inf)
+        return HypothesisSet(mean, cov, active, lw), n_new
+
+    # --------------------------------------------------------------------- reject and merge
+    def reject(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor]:
+        """Drop hypotheses with some ``c_k < -reject_below``; returns the set and (B,) counts."""
+        B, H, n = hs.mean.shape
+        A, upper, lower = self.ekf.constraint_rows(hs.mean)
+        if A.shape[0] == 0:
+            return hs, torch.zeros(B, dtype=torch.long, device=hs.mean.device)
+        flat, cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
+        proj = flat @ A.T  # (BH, K)
+        s = ((cov @ A.T) * A.T).sum(1).clamp(min=0).sqrt()  # (BH, K) σ along each row
+        c = (torch.minimum(upper - proj, proj - lower) / s).amin(-1).reshape(B, H)  # eq. 22
+        c = torch.where(hs.active, c, -math.inf)
+        bad = hs.active & (c < -self.config.reject_below)
+        least = c.argmax(1, keepdim=True)  # never leave a sequence empty
+        all_bad = (bad | ~hs.active).all(1, keepdim=True)
+        bad = bad & ~(all_bad & (torch.arange(H, device=c.device) == least))
+        active = hs.active & ~bad
+        return HypothesisSet(hs.mean, hs.cov, active, torch.where(active, hs.log_weight,
+                                                                   -math.inf)), bad.sum(1)
+
+    def merge(self, hs: HypothesisSet) -> HypothesisSet:
+        """Absorb near-duplicates into more probable ones, prune light ones, renormalise."""
+        B, H, n = hs.mean.shape
+        cfg = self.config
+        lw = hs.log_weight
+        if H > 1:
+            Lc, info = torch.linalg.cholesky_ex(hs.cov)  # (B, H, n, n)
+            diff = hs.mean.unsqueeze(1) - hs.mean.unsqueeze(2)  # (B, i, j, n) = m_j - m_i
+            z = torch.linalg.solve_triangular(Lc, diff.mT, upper=False)  # (B, i, n, j)
+            d2 = (z * z).sum(-2)  # (B, i, j) Mahalanobis² of j under i's covariance
+            idx = torch.arange(H, device=lw.device)
+            heavier = (lw.unsqueeze(2) > lw.unsqueeze(1)) | (
+                (lw.unsqueeze(2) == lw.unsqueeze(1)) & (idx[:, None] < idx[None, :]))
+            ok = (info == 0) & hs.active  # (B, i)
+            absorbs = (ok.unsqueeze(2) & hs.active.unsqueeze(1) & heavier
+                       & (d2 < cfg.merge_distance**2))  # (B, i, j): i absorbs j
+            gone = absorbs.any(1)  # (B, j)
+            into = torch.where(absorbs, d2, math.inf).argmin(1)  # (B, j) the nearest absorber
+            w = torch.exp(lw - lw.amax(1, keepdim=True))  # (B, H), 0 where inactive
+            w = w.masked_fill(gone, 0.0).scatter_add(1, into, torch.where(gone, w, 0.0))
+            lw = torch.log(w)
+            active = hs.active & ~gone
+        else:
+            active = hs.active
+        lw = torch.where(active, lw, -math.inf)
+        top = lw.amax(1, keepdim=True)
+        active = active & (lw - top >= math.log(cfg.prune_weight))
+        lw = torch.where(active, lw, -math.inf)
+        lw = lw - torch.logsumexp(lw, 1, keepdim=True)
+        return HypothesisSet(hs.mean, hs.cov, active, lw)
+
+    # --------------------------------------------------------------------------------- frame
+    def step(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None, predict: bool = True
+             ) -> tuple[HypothesisSet, dict[str, Tensor]]:
+        """One frame for every hypothesis of every sequence.
+
+        Args:
+            hs: the set after the previous frame (or the prior with ``predict=False``).
+            y: (B, m) observations; visible: (B, C) bool or None.
+
+        Returns:
+            ``(set, info)``: info holds (B,) ``spawned``, ``rejected`` counts and (B, H)
+            ``log_likelihood``.
+        """
+        B, H, n = hs.mean.shape
+        mean, cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
+        if predict:
+            mean, cov = self.ekf.predict(mean, cov)
+        hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
+                           hs.log_weight)
+        hs, spawned = self.spawn(hs)
+        yy = y.unsqueeze(1).expand(B, H, -1).reshape(B * H, -1)
+        vv = None if visible is None else visible.unsqueeze(1).expand(B, H, -1).reshape(B * H, -1)
+        mean, cov, ll = self.ekf.correct(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n),
+                                         yy, vv)
+        ll = ll.reshape(B, H)
+        lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
+        hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
+        hs, rejected = self.reject(hs)
+        hs = self.merge(hs)
+        return hs, {"spawned": spawned, "rejected": rejected, "log_likelihood": ll}
+
+    def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
+            keep_cov: bool = True, keep_hypotheses: bool = False) -> MultiTrack:
+        """Filter whole sequences with the hypothesis set.
+
+        Args:
+            y: (B, T, m) observations; visible: (B, T, C) bool or None.
+            mean0: (B, n), cov0: (B, n, n) the belief before the first frame (one hypothesis).
+            keep_cov: store the reported covariance of every frame (else its diagonal).
+            keep_hypotheses: also store every slot's mean, std and weight per frame.
+
+        Returns:
+            A :class:`MultiTrack`.
+        """
+        obs = self.model.observation
+        dims = check_shape(y, "B T m", name="y", dims={"m": obs.m})
+        check_shape(mean0, "B n", name="mean0", dims={"B": dims["B"], "n": self.model.n})
+        check_shape(cov0, "B n n", name="cov0", dims={"B": dims["B"], "n": self.model.n})
+        if visible is not None:
+            check_shape(visible, "B T C", name="visible",
+                        dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
+        y = y.to(mean0.dtype)
+        hs = HypothesisSet.from_belief(mean0, cov0, self.capacity)
+        out: dict[str, list] = {k: [] for k in ("mean", "cov", "ll", "live", "sp", "rej", "hm",
+                                                "hsd", "hw")}
+        for t in range(dims["T"]):
+            hs, info = self.step(hs, y[:, t], None if visible is None else visible[:, t],
+                                 predict=t > 0)
+            b = hs.best
+            m = _gather_slots(hs.mean, b[:, None])[:, 0]
+            c = _gather_slots(hs.cov, b[:, None])[:, 0]
+            out["mean"].append(m)
+            out["cov"].append(c if keep_cov else torch.diag_embed(c.diagonal(dim1=-2, dim2=-1)))
+            out["ll"].append(info["log_likelihood"].gather(1, b[:, None])[:, 0])
+            out["live"].append(hs.n_live)
+            out["sp"].append(info["spawned"])
+            out["rej"].append(info["rejected"])
+            if keep_hypotheses:
+                out["hm"].append(hs.mean)
+                out["hsd"].append(hs.cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+                out["hw"].append(torch.exp(hs.log_weight))
+        st = lambda k: torch.stack(out[k], 1) if out[k] else None  # noqa: E731
+        return MultiTrack(st("mean"), st("cov"), st("ll"), st("live"), st("sp"), st("rej"),
+                          st("hm"), st("hsd"), st("hw"))
