@@ -1,0 +1,12 @@
+"""Hand features of binary silhouettes: palm, finger-like protrusions, palm side lines, wrist.
+
+``extract_features(masks)`` turns (N, H, W) masks into one :class:`HandFeatures` of padded,
+batched tensors with validity masks and confidences; ``fit_line`` fits (α, ρ) lines to ordered
+points in the observation model's convention (e.g. to pieces of a finger's centreline).
+"""
+
+from .extract import extract_features
+from .lines import fit_line, line_from_points
+from .types import FeatureConfig, HandFeatures
+
+__all__ = ["FeatureConfig", "HandFeatures", "extract_features", "fit_line", "line_from_points"]
