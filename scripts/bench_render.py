@@ -1,0 +1,149 @@
+#!/usr/bin/env python
+"""Candidate silhouettes rendered *and* scored against one observed mask, per second.
+
+    python scripts/bench_render.py --json OUT.json [--quick] [--threads 2]
+
+What is timed, at 64×64 and 128×128, for N = 4096 candidates of ``two_finger`` (random poses
+around one true pose: wrist ±3 px, joint angles ±0.1 rad, a little rotation and scale), scored
+against one ragged OpenCV-rendered mask of the true pose:
+
+* ``torchhand``: ``energy_of_primitives`` (tiled soft raster fused with the IoU + truncated
+  distance-transform score) from the candidates' projected primitives, float32, eager.
+* ``torchhand_from_states``: ``silhouette_scores`` from the states, i.e. with the forward
+  kinematics (pytorch-kinematics) and projection included.
+* ``opencv``: the peer, one image at a time: ``cv2.fillConvexPoly`` of the same primitives
+  (6 stadium polygons and the palm's ``cv2.convexHull``, 8-bit sub-pixel coordinates prepared
+  beforehand, as the torchhand row gets its primitives) and IoU against the mask in NumPy.
+
+``render_ratio_vs_opencv_{64,128}`` = torchhand / opencv (both from primitives). Every figure
+is a median of repeats measured in this run (the machine is shared and 2 OpenMP threads
+sometimes stall, so medians, not means). Rows are images/s. Each measurement is a function
+returning its row; ``rows`` and the top-level keys are merged into an existing ``--json`` file,
+so other benchmarks (e.g. tracking fps) can add their rows to the same file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from torchhand.experiments.paper import USERS
+from torchhand.model.hand import load_model
+from torchhand.render import prepare_target, silhouette_scores
+from torchhand.render.score import energy_of_primitives
+from torchhand.render.soft import auto_chunk, grid_primitives
+from torchhand.synth import Motion, synthesize_motion
+from torchhand.synth.silhouettes import SHIFT, primitive_polygons, render_masks
+
+MODEL = "two_finger"
+N = 4096
+IMAGE = 256  # the full image (px); grids of RES px cover it at scale RES / IMAGE
+RESOLUTIONS = (64, 128)
+SEED = 20261213
+
+
+def time_call(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls, after one warm-up call."""
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def scene(model, n: int, seed: int):
+    """True state (1, n) and n candidate states (1, N, n) around it, float32."""
+    g = torch.Generator().manual_seed(seed)
+    shape = torch.tensor(USERS["r13_35"], dtype=torch.float64)
+    x0 = synthesize_motion(model, shape, 20, g, Motion(wrist=(IMAGE / 2, IMAGE - 20.0)))[:, 10]
+    L = model.layout
+    x = x0[:, None].repeat(1, n, 1)
+    x[..., L.t] += 3.0 * torch.randn(1, n, 2, generator=g, dtype=torch.float64)
+    x[..., L.q] += 0.03 * torch.randn(1, n, 4, generator=g, dtype=torch.float64)
+    x[..., L.theta] += 0.1 * torch.randn(1, n, len(model.joint_names), generator=g,
+                                         dtype=torch.float64)
+    return x0.float(), x.float()
+
+
+def measure_torchhand(model, x, target_mask: np.ndarray, res: int, repeats: int) -> dict:
+    scale = res / IMAGE
+    target = prepare_target(torch.from_numpy(target_mask)[None])
+    pr = grid_primitives(model, x, scale, None)
+    chunk = auto_chunk(model, target.grid)
+    with torch.no_grad():
+        t = time_call(lambda: energy_of_primitives(pr, 1, target, chunk=chunk), repeats)
+        t_full = time_call(lambda: silhouette_scores(model, x, target, scale=scale), repeats)
+    return {"torchhand": N / t, "torchhand_from_states": N / t_full, "chunk": chunk}
+
+
+def measure_opencv(model, x, target_mask: np.ndarray, res: int, repeats: int) -> dict:
+    stad, corners, _ = primitive_polygons(model, x[0], res / IMAGE)
+    fix = lambda p: np.round(p * (1 << SHIFT)).astype(np.int32)
+    stad, corners = fix(stad), fix(corners)
+    tgt = target_mask.astype(bool)
+
+    def run():
+        out = np.empty(N)
+        for i in range(N):
+            img = np.zeros((res, res), np.uint8)
+            for poly in stad[i]:
+                cv2.fillConvexPoly(img, poly, 1, cv2.LINE_8, SHIFT)
+            cv2.fillConvexPoly(img, cv2.convexHull(corners[i]), 1, cv2.LINE_8, SHIFT)
+            m = img.view(bool)
+            out[i] = np.count_nonzero(m & tgt) / max(np.count_nonzero(m | tgt), 1)
+        return out
+
+    return {"opencv": N / time_call(run, repeats)}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", type=Path, help="write (merge) results into this file")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    repeats = 3 if a.quick else 7
+    model = load_model(MODEL)
+    x0, x = scene(model, N, SEED)
+    rows, res_out = {}, {}
+    for res in RESOLUTIONS:
+        mask = render_masks(model, x0[:, None].double(), res, res, seed=SEED,
+                            scale=res / IMAGE)[0, 0]
+        r = {**measure_torchhand(model, x, mask, res, repeats),
+             **measure_opencv(model, x, mask, res, repeats)}
+        rows[f"render_score_torchhand_{res}"] = r["torchhand"]
+        rows[f"render_score_torchhand_from_states_{res}"] = r["torchhand_from_states"]
+        rows[f"render_score_opencv_{res}"] = r["opencv"]
+        res_out[f"render_ratio_vs_opencv_{res}"] = r["torchhand"] / r["opencv"]
+        print(f"{res}x{res}: torchhand {r['torchhand']:.0f}/s (from states "
+              f"{r['torchhand_from_states']:.0f}/s, chunk {r['chunk']}), opencv "
+              f"{r['opencv']:.0f}/s, ratio {res_out[f'render_ratio_vs_opencv_{res}']:.2f}",
+              flush=True)
+    result = {**res_out, "rows": rows, "units": "images/s (candidates rendered and scored)",
+              "config": {"model": MODEL, "candidates": N, "image_px": IMAGE,
+                         "threads": a.threads, "repeats": repeats, "statistic": "median",
+                         "torch": torch.__version__, "opencv": cv2.__version__,
+                         "python": platform.python_version(), "cpus": os.cpu_count()}}
+    if a.json:
+        old = json.loads(a.json.read_text()) if a.json.is_file() else {}
+        old_rows = old.get("rows", {})
+        merged = {**old, **result, "rows": {**old_rows, **rows}}
+        a.json.write_text(json.dumps(merged, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

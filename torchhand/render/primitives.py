@@ -1,0 +1,127 @@
+"""The model's parts as 2-D primitives in the image: finger capsules and the projected palm box.
+
+Each finger link is a capsule: the segment between consecutive finger keypoints, widened by half
+the link's ``thickness`` times the camera's image scale. The palm is the box
+``x ∈ [-rw/2, rw/2], y ∈ [0, rh], z ∈ [-rd/2, rd/2]`` of the palm frame; a box projects to the
+2-D zonotope ``c + Σ_i λ_i g_i`` (``λ_i ∈ [-1/2, 1/2]``), ``g_i`` the three projected edge
+vectors, i.e. the hexagon that is the convex hull of the 8 projected corners.
+
+Convention:
+    Image pixels, x right and y down, as ``model.camera``. A *grid* is a raster whose pixel
+    ``(i, j)`` has its centre at image point ``origin + ((j, i) + 1/2) / scale - 1/2`` (the
+    convention of ``cv2.resize``), so ``scale = 1, origin = 0`` puts pixel centres on integer
+    image coordinates, like OpenCV's drawing functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..core import check_float, check_shape
+from ..model.hand import HandModel
+
+__all__ = ["Primitives", "capsule_table", "image_scale", "project_primitives"]
+
+
+@dataclass(frozen=True)
+class Primitives:
+    """Capsules and palm zonotopes of M hands.
+
+    Attributes:
+        a, b: (M, S, 2) capsule segment ends (px).
+        radius: (M, S) capsule radii (px).
+        centre: (M, 2) palm box centre (px).
+        gen: (M, 3, 2) projected palm box edge vectors (width, height, thickness), px.
+        finger: (S,) long, the finger index of every capsule.
+    """
+
+    a: Tensor
+    b: Tensor
+    radius: Tensor
+    centre: Tensor
+    gen: Tensor
+    finger: Tensor
+
+    @property
+    def M(self) -> int:
+        return self.a.shape[0]
+
+    @property
+    def S(self) -> int:
+        return self.a.shape[1]
+
+    def to_grid(self, scale: float = 1.0, origin: Tensor | None = None) -> Primitives:
+        """The same primitives in grid pixels (see the module convention).
+
+        Args:
+            scale: grid pixels per image pixel.
+            origin: (M, 2) image point of the grid's corner per hand, or None for 0.
+        """
+        shift = 0.5 * scale - 0.5
+        a, b, c = self.a, self.b, self.centre
+        if origin is not None:
+            a, b, c = a - origin[:, None], b - origin[:, None], c - origin
+        return Primitives(a * scale + shift, b * scale + shift, self.radius * scale,
+                          c * scale + shift, self.gen * scale, self.finger)
+
+    def select(self, rows: slice) -> Primitives:
+        """Hands ``rows`` (a slice over M)."""
+        return Primitives(self.a[rows], self.b[rows], self.radius[rows], self.centre[rows],
+                          self.gen[rows], self.finger)
+
+
+def capsule_table(model: HandModel) -> tuple[list[int], list[int], list[float], list[int]]:
+    """Per finger link: (start point, end point, thickness px, finger index), spec order.
+
+    Indices are into ``model.kinematics.points``: the wrist, then per finger its base and the end
+    of each link.
+    """
+    start, end, thick, finger = [], [], [], []
+    k = 1
+    for fi, f in enumerate(model.spec.fingers):
+        for jt in f.joints:
+            if jt.link is not None:
+                start.append(k)
+                end.append(k + 1)
+                thick.append(jt.link.thickness)
+                finger.append(fi)
+                k += 1
+        k += 1  # the next finger's base
+    return start, end, thick, finger
+
+
+def image_scale(model: HandModel, q: Tensor) -> Tensor:
+    """Image pixels per model pixel: (M, 4) -> (M,). ``|q|²`` (weak perspective) or the
+    orthographic camera's fixed ``scale``."""
+    if model.camera.kind == "orthographic":
+        return q.new_full(q.shape[:1], model.camera.scale)
+    return (q * q).sum(-1)
+
+
+def project_primitives(model: HandModel, x: Tensor) -> Primitives:
+    """The image primitives of states ``x``: (M, n) -> :class:`Primitives` of M hands.
+
+    Differentiable w.r.t. pose (t, q, theta) and shape (link lengths, rw, rh, rd).
+    """
+    check_shape(x, "M n", name="x", dims={"n": model.n},
+                hint=f"states of the {model.name!r} model (n = {model.n}); flatten leading dims")
+    check_float(x, name="x")
+    L = model.layout
+    t, q = x[:, L.t], x[:, L.q]
+    start, end, thick, finger = capsule_table(model)
+    p = model.kinematics.points(x)  # (M, P, 3) palm frame
+    img = model.camera.to_camera(q, p)[..., :2] + t[:, None]  # (M, P, 2)
+    a, b = img[:, start], img[:, end]  # (M, S, 2)
+    s = image_scale(model, q)  # (M,)
+    radius = 0.5 * torch.tensor(thick, dtype=x.dtype, device=x.device) * s[:, None]  # (M, S)
+    rw, rh, rd = x[:, L.palm].unbind(-1)
+    z = torch.zeros_like(rw)
+    # the box centre and its three edge vectors in the palm frame; to_camera is linear in p
+    box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
+                       torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)  # (M,4,3)
+    bc = model.camera.to_camera(q, box)[..., :2]  # (M, 4, 2)
+    return Primitives(a, b, radius, bc[:, 0] + t, bc[:, 1:],
+                      torch.tensor(finger, dtype=torch.long, device=x.device))

@@ -1,0 +1,189 @@
+"""Hard silhouette masks by OpenCV polygon filling: test data independent of torchhand.render.
+
+Only the model's FK points and camera are shared with the soft rasteriser. Each finger link is
+filled as a stadium polygon (the capsule's outline: two half circles joined by straight sides,
+``cv2.fillConvexPoly``), the palm box as the convex hull of its 8 projected corners
+(``cv2.convexHull``). Optional ragged boundaries dilate or erode the clean mask by one pixel
+(3×3 cross) where a smooth seeded noise field is high or low, so the edge wanders by ±1 px along
+the contour. ``hide`` leaves one finger out of a frame (occluded behind the palm).
+
+Convention:
+    Masks are uint8 {0, 1}. Pixel ``(i, j)`` of a mask rendered at ``scale`` has its centre at
+    image point ``((j, i) + 1/2) / scale - 1/2``; at scale 1 pixel centres are integer image
+    coordinates (OpenCV's). Polygons are filled with 8 bits of sub-pixel precision.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..model.hand import HandModel
+
+__all__ = ["fill_mask", "pick_occlusions", "primitive_polygons", "render_masks"]
+
+ARC = 32  # points per half circle of a stadium (radius error < r · 1.3e-3)
+SHIFT = 8  # sub-pixel bits of cv2's fixed-point polygon coordinates
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def _links(model: HandModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Point indices of every link's ends, its thickness and finger: (S,) each."""
+    rows = []
+    base = 1  # points: wrist, then per finger its base and each link end
+    for fi, f in enumerate(model.spec.fingers):
+        links = [jt.link for jt in f.joints if jt.link is not None]
+        rows += [(base + j, base + j + 1, lk.thickness, fi) for j, lk in enumerate(links)]
+        base += len(links) + 1
+    s, e, th, fg = zip(*rows)
+    return np.array(s), np.array(e), np.array(th, dtype=float), np.array(fg)
+
+
+def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Outlines to fill, in mask pixels.
+
+    Args:
+        x: (M, n) states.
+        scale: mask pixels per image pixel.
+
+    Returns:
+        ``(stadiums (M, S, 2 ARC, 2), corners (M, 8, 2), finger (S,))`` float64, float64, int.
+    """
+    x = x.detach()
+    L = model.layout
+    q, t = x[:, L.q], x[:, L.t]
+    s_idx, e_idx, thick, finger = _links(model)
+    with torch.no_grad():
+        img = (model.camera.to_camera(q, model.kinematics.points(x))[..., :2]
+               + t[:, None]).double().numpy()  # (M, P, 2)
+        rw, rh, rd = x[:, L.palm].double().unbind(-1)
+        sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
+        unit = torch.tensor(np.stack([sx, sy, sz], -1).reshape(8, 3))  # (8, 3)
+        box = unit * torch.stack([rw, rh, rd], -1)[:, None]  # (M, 8, 3)
+        corners = (model.camera.to_camera(q.double(), box)[..., :2]
+                   + t.double()[:, None]).numpy()
+        qq = (q.double() ** 2).sum(-1).numpy()
+    px_per_model = (np.full_like(qq, model.camera.scale) if model.camera.kind == "orthographic"
+                    else qq)  # weak perspective: |q|²
+    a, b = img[:, s_idx], img[:, e_idx]  # (M, S, 2)
+    r = 0.5 * thick * px_per_model[:, None]  # (M, S)
+    phi = np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])[..., None]  # (M, S, 1)
+    half = np.linspace(-0.5 * np.pi, 0.5 * np.pi, ARC)
+    ang = np.concatenate([phi + half, phi + np.pi + half], -1)  # b's half circle, then a's
+    centre = np.concatenate([np.repeat(b[..., None, :], ARC, -2),
+                             np.repeat(a[..., None, :], ARC, -2)], -2)  # (M, S, 2 ARC, 2)
+    stad = centre + r[..., None, None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    to_mask = lambda p: (p + 0.5) * scale - 0.5
+    return to_mask(stad), to_mask(corners), finger
+
+
+def _shrink_convex(poly: np.ndarray, d: float) -> np.ndarray:
+    """Offset a convex polygon (V, 2), either orientation, inwards by d: each vertex moves by
+    ``d (n_a + n_b) / (1 + n_a · n_b)`` with n_a, n_b its edges' unit inward normals."""
+    step = np.roll(poly, -1, 0) - poly
+    keep = np.hypot(step[:, 0], step[:, 1]) > 1e-6  # a repeated corner has no edge
+    poly = poly[keep]
+    if len(poly) < 3:
+        return poly
+    e = np.roll(poly, -1, 0) - poly  # edge i: vertex i -> i + 1
+    area2 = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    n = np.stack([-e[:, 1], e[:, 0]], -1) * np.sign(area2)  # inward for either orientation
+    n /= np.hypot(n[:, 0], n[:, 1])[:, None]
+    na, nb = np.roll(n, 1, 0), n  # the edges before and after each vertex
+    return poly + d * (na + nb) / (1.0 + np.sum(na * nb, -1, keepdims=True))
+
+
+def fill_mask(stadiums: np.ndarray, corners: np.ndarray, height: int, width: int,
+              keep: np.ndarray | None = None, supersample: int = 1) -> np.ndarray:
+    """One hard mask: stadiums (S, V, 2), corners (8, 2), keep (S,) bool -> (H, W) uint8.
+
+    ``cv2.fillConvexPoly`` also sets the pixels its outline crosses, about half a pixel
+    outside the polygon: at ``supersample`` f > 1 the polygons are filled f times finer,
+    shrunk by that half (fine) pixel, and a mask pixel is set where over half of it is covered.
+    """
+    f = supersample
+    img = np.zeros((height * f, width * f), np.uint8)
+    fix = lambda p: np.round(((p + 0.5) * f - 0.5) * (1 << SHIFT)).astype(np.int32)
+    shrink = 0.5 if f > 1 else 0.0
+    for s, poly in enumerate(stadiums):
+        if keep is None or keep[s]:
+            cv2.fillConvexPoly(img, fix(_shrink_convex(poly, shrink / f)), 1, cv2.LINE_8, SHIFT)
+    hull = cv2.convexHull(corners.astype(np.float32))[:, 0].astype(np.float64)
+    cv2.fillConvexPoly(img, fix(_shrink_convex(hull, shrink / f)), 1, cv2.LINE_8, SHIFT)
+    if f == 1:
+        return img
+    cover = cv2.resize(img.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
+    return (cover > 0.5).astype(np.uint8)
+
+
+def _ragged(mask: np.ndarray, rng: np.random.Generator, level: float = 0.5,
+            sigma: float = 2.0) -> np.ndarray:
+    """±1 px edge noise: dilate where a smooth unit-variance field > level, erode where < -."""
+    f = cv2.GaussianBlur(rng.standard_normal(mask.shape), (0, 0), sigma)
+    f /= f.std() + 1e-12
+    grow, shrink = cv2.dilate(mask, _CROSS), cv2.erode(mask, _CROSS)
+    return np.where(f > level, grow, np.where(f < -level, shrink, mask))
+
+
+def render_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 320, *, seed: int,
+                 ragged: bool = True, hide: np.ndarray | None = None,
+                 scale: float = 1.0, supersample: int = 4) -> np.ndarray:
+    """Hard masks of B sequences × T frames.
+
+    Args:
+        x: (B, T, n) states.
+        height, width: mask size (px).
+        seed: seeds the ragged edges.
+        ragged: roughen the boundary by ±1 px.
+        hide: (B, T) int, the finger left out of each frame (-1: none), e.g. from
+            :func:`pick_occlusions`.
+        scale: mask pixels per image pixel.
+        supersample: fill f times finer and keep pixels over half covered (see
+            :func:`fill_mask`); 1 is plain ``cv2.fillConvexPoly``, about half a pixel fat.
+
+    Returns:
+        (B, T, height, width) uint8 in {0, 1}.
+    """
+    if not isinstance(x, Tensor) or x.dim() != 3 or x.shape[-1] != model.n:
+        raise ValueError(f"x: expected a (B, T, n = {model.n}) tensor of states, got "
+                         f"{tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
+    B, T, _ = x.shape
+    F = len(model.spec.fingers)
+    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
+        raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
+    if hide is None:
+        hide = np.full((B, T), -1)
+    hide = np.asarray(hide)
+    if hide.shape != (B, T) or not np.issubdtype(hide.dtype, np.integer):
+        raise ValueError(f"hide: expected a (B, T) = ({B}, {T}) int array, got "
+                         f"{hide.shape} {hide.dtype}")
+    if ((hide < -1) | (hide >= F)).any():
+        raise ValueError(f"hide: finger indices must be in [-1, {F - 1}], got "
+                         f"{np.unique(hide[(hide < -1) | (hide >= F)]).tolist()}")
+    stad, corners, finger = primitive_polygons(model, x.reshape(B * T, -1), scale)
+    keep = finger[None] != hide.reshape(-1, 1)  # (B T, S)
+    rng = np.random.default_rng(seed)
+    out = np.empty((B * T, height, width), np.uint8)
+    for i in range(B * T):  # one cv2 fill per polygon: the reference is per image by nature
+        m = fill_mask(stad[i], corners[i], height, width, keep[i], supersample)
+        out[i] = _ragged(m, rng) if ragged else m
+    return out.reshape(B, T, height, width)
+
+
+def pick_occlusions(B: int, T: int, n_fingers: int, *, per_sequence: int = 3,
+                    seed: int) -> np.ndarray:
+    """A ``hide`` array: ``per_sequence`` random frames of each sequence lose a random finger.
+
+    Returns:
+        (B, T) int64, the hidden finger's index or -1.
+    """
+    if not 0 <= per_sequence <= T:
+        raise ValueError(f"per_sequence: expected 0..T = 0..{T}, got {per_sequence}")
+    rng = np.random.default_rng(seed)
+    frames = np.argsort(rng.random((B, T)), axis=1)[:, :per_sequence]  # distinct, per row
+    hide = np.full((B, T), -1, dtype=np.int64)
+    np.put_along_axis(hide, frames, rng.integers(0, n_fingers, (B, per_sequence)), axis=1)
+    return hide
