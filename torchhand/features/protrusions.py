@@ -156,7 +156,8 @@ def _finger(q: np.ndarray, t: int, palm: PalmRegion, L: int
         else np.concatenate([mids, tip[None]])
     line, length = _resample(path, L)
     core = np.abs(wid - w_med) <= 0.3 * w_med
-    width = float(wid[core].mean())
+    # no cross-section near the median (w_med NaN, or a very uneven protrusion): not seen
+    width = float(wid[core].mean()) if core.any() else float("nan")
     return line, tip, base, length, width, basal
 
 

@@ -101,19 +101,22 @@ class ConstrainedEKF:
         Qb[:, qs, qs] = quaternion_noise(mean[:, qs], self.config)
         return _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
 
-    def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None
-                ) -> tuple[Tensor, Tensor, Tensor]:
+    def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
+                noise_var: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """Truncate a prediction by the constraints, then the (iterated) update with ``y``.
 
         Args:
             mean: (B, n); cov: (B, n, n) the prediction.
             y: (B, m) observations (NaN = not observed).
             visible: (B, C) bool component visibility, or None.
+            noise_var: (B, m) per-row observation variances for this frame (e.g. from a
+                feature extractor), or None for the config's.
 
         Returns:
             ``(mean, cov, log_likelihood (B,))``.
         """
         _, _, A, upper, lower, R = self._tensors(mean)
+        R = R.expand(mean.shape[0], -1) if noise_var is None else noise_var.to(mean)
         B = mean.shape[0]
         if self.config.truncate and A.shape[0]:
             mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
@@ -129,8 +132,8 @@ class ConstrainedEKF:
                 rows = obs.rows(use)
             # h linearised at x_lin, evaluated at the prior mean: h(x_lin) + H (x̄ - x_lin)
             y_lin = y_hat + (H @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
-            x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H,
-                                            R.expand(B, -1), rows, obs.residual)
+            x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H, R, rows,
+                                            obs.residual)
         return x_lin, cov, info.log_likelihood
 
     def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,

@@ -255,35 +255,46 @@ class MultiHypothesisEKF:
         return HypothesisSet(hs.mean, hs.cov, active, lw)
 
     # --------------------------------------------------------------------------------- frame
-    def step(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None, predict: bool = True
-             ) -> tuple[HypothesisSet, dict[str, Tensor]]:
-        """One frame for every hypothesis of every sequence.
+    def predict(self, hs: HypothesisSet) -> HypothesisSet:
+        """The motion model for every slot."""
+        B, H, n = hs.mean.shape
+        mean, cov = self.ekf.predict(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n))
+        return HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
+                             hs.log_weight)
+
+    def correct(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None,
+                noise_var: Tensor | None = None) -> tuple[HypothesisSet, dict[str, Tensor]]:
+        """Spawn, truncate + update, reject, merge: the frame after the prediction.
 
         Args:
-            hs: the set after the previous frame (or the prior with ``predict=False``).
-            y: (B, m) observations; visible: (B, C) bool or None.
+            hs: the predicted set.
+            y: (B, m) observations; visible: (B, C) bool or None; noise_var: (B, m) per-row
+                variances or None (the config's).
 
         Returns:
             ``(set, info)``: info holds (B,) ``spawned``, ``rejected`` counts and (B, H)
             ``log_likelihood``.
         """
         B, H, n = hs.mean.shape
-        mean, cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
-        if predict:
-            mean, cov = self.ekf.predict(mean, cov)
-        hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
-                           hs.log_weight)
         hs, spawned = self.spawn(hs)
-        yy = y.unsqueeze(1).expand(B, H, -1).reshape(B * H, -1)
-        vv = None if visible is None else visible.unsqueeze(1).expand(B, H, -1).reshape(B * H, -1)
+        rep = lambda v: None if v is None else v.unsqueeze(1).expand(  # noqa: E731
+            B, H, *v.shape[1:]).reshape(B * H, *v.shape[1:])
         mean, cov, ll = self.ekf.correct(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n),
-                                         yy, vv)
+                                         rep(y), rep(visible), rep(noise_var))
         ll = ll.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
         hs, rejected = self.reject(hs)
         hs = self.merge(hs)
         return hs, {"spawned": spawned, "rejected": rejected, "log_likelihood": ll}
+
+    def step(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None, predict: bool = True,
+             noise_var: Tensor | None = None) -> tuple[HypothesisSet, dict[str, Tensor]]:
+        """One frame for every hypothesis of every sequence: :meth:`predict` (unless
+        ``predict=False``) then :meth:`correct`."""
+        if predict:
+            hs = self.predict(hs)
+        return self.correct(hs, y, visible, noise_var)
 
     def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
             keep_cov: bool = True, keep_hypotheses: bool = False) -> MultiTrack:

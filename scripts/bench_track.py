@@ -1,0 +1,79 @@
+#!/usr/bin/env python
+"""End-to-end tracked frames per second from masks (features, coarse stage, filter).
+
+    python scripts/bench_track.py --json OUT.json [--quick]
+
+Sequences of the two_finger model rendered by OpenCV (240×320); the tracker continues from a
+belief at the first frame (the first-frame search is a one-off and timed apart), then tracks
+``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
+repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256``, ``rows``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+import torch
+
+from torchhand.model import load_model
+from torchhand.synth import Motion, render_masks, synthesize_motion
+from torchhand.track import PipelineConfig, SilhouetteTracker
+from torchhand.tracker import initial_belief
+from torchhand.tracker.hypotheses import HypothesisSet
+
+
+def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> dict:
+    L = model.layout
+    g = torch.Generator().manual_seed(B)
+    x = synthesize_motion(model, model.rough_shape().expand(B, -1), frames + 1, g,
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=1))
+    tracker = SilhouetteTracker(model, cfg)
+    mean, cov = initial_belief(model, x[:, 0, L.pose].float(), model.rough_shape().float(),
+                               cfg.tracker)
+    hs = HypothesisSet.from_belief(mean, cov, cfg.tracker.hypotheses)
+    times, stages = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = tracker.track(masks[:, 1:], initial=hs)
+        times.append(time.perf_counter() - t0)
+        stages.append(tr.seconds)
+    med = statistics.median(times)
+    i = times.index(med) if med in times else 0
+    return {"B": B, "frames": frames, "fps": B * frames / med, "median_s": med,
+            "min_s": min(times), "max_s": max(times), "repeats": repeats,
+            "stage_seconds": stages[i]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--quick", action="store_true", help="fewer frames and repeats")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    model = load_model("two_finger")
+    cfg = PipelineConfig()
+    frames, repeats = (3, 1) if a.quick else (5, 3)
+    rows = []
+    for B in (1, 256):
+        r = measure(model, B, frames, repeats, cfg)
+        rows.append(r)
+        print(f"B={B:4d}: {r['fps']:8.1f} frames/s aggregate ({r['median_s']:.2f} s for "
+              f"{frames} frames; stages " + ", ".join(f"{k} {v:.2f} s" for k, v in
+                                                     r["stage_seconds"].items()) + ")")
+    out = {"track_fps_B1": rows[0]["fps"], "track_fps_B256": rows[1]["fps"], "rows": rows,
+           "threads": a.threads, "load_average": os.getloadavg(),
+           "goal": "B = 256 aggregate >= 300 frames/s on 2 CPU cores"}
+    with open(a.json, "w") as fh:
+        json.dump(out, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

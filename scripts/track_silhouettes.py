@@ -1,0 +1,69 @@
+#!/usr/bin/env python
+"""Track hands from silhouettes rendered by an independent (OpenCV) renderer; report metrics.
+
+    python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
+        [--models two_finger five_finger]
+
+Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
+``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
+frame) and ``candidate_recall`` per model and user. Targets (two_finger): joint RMSE <= 8°,
+median |r13 error| <= 3 px, candidate recall >= 0.95.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from torchhand.experiments.silhouettes import SilhouetteExperiment, run_silhouette_experiment
+
+TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
+           "candidate_recall": (">=", 0.95)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, help="write the metrics here")
+    ap.add_argument("--seeds", type=int, default=100, help="sequences per user (%(default)s)")
+    ap.add_argument("--frames", type=int, default=55, help="frames per sequence (%(default)s)")
+    ap.add_argument("--models", nargs="+", default=["two_finger", "five_finger"])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    a = ap.parse_args(argv)
+    if a.seeds < 1 or a.frames < 2:
+        ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
+    torch.set_num_threads(a.threads)
+    exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
+                               seed=a.seed)
+
+    def progress(msg: str):
+        t, T = (int(v) for v in msg.split("frame ")[1].split("/"))
+        if not a.quiet and (t == 1 or t % 10 == 0 or t == T):
+            print(msg, file=sys.stderr, flush=True)
+
+    res = run_silhouette_experiment(exp, progress=progress)
+    for model in a.models:
+        for user, m in res[model].items():
+            marks = []
+            for k, (op, v) in TARGETS.items():
+                ok = m[k] <= v if op == "<=" else m[k] >= v
+                marks.append(f"{k} {m[k]:.3g} ({'ok' if ok else 'MISSED'} {op} {v})")
+            print(f"{model:11s} {user:7s} " + ", ".join(marks)
+                  + f", r13 coverage {m['r13_coverage_2sigma']:.2f}")
+        tm = res["timing"][model]
+        print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
+              f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "
+              f"frames/s; stages {', '.join(f'{k} {v:.1f} s' for k, v in tm['stages'].items())})")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(res, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

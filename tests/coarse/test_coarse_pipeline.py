@@ -1,0 +1,147 @@
+"""Coarse stage and the silhouette tracker: candidates, correspondence, end to end."""
+
+from __future__ import annotations
+
+
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchhand.coarse.candidates import (normal_draws, pose_index, prior_candidates,
+                                         project_to_constraints)
+from torchhand.coarse.correspondence import FingerTable, SilhouetteObservations
+from torchhand.coarse.search import CoarseConfig, CoarseMatcher, downsample_masks
+from torchhand.features import extract_features
+from torchhand.model import load_model
+from torchhand.synth import Motion, render_masks, synthesize_motion
+from torchhand.track import PipelineConfig, SilhouetteTracker
+from torchhand.tracker import initial_belief
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("two_finger")
+
+
+@pytest.fixture(scope="module")
+def clip(model):
+    g = torch.Generator().manual_seed(3)
+    x = synthesize_motion(model, model.rough_shape().expand(3, -1), 4, g,
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    return x, render_masks(model, x, 240, 320, seed=0, ragged=False)
+
+
+def test_projection_lands_inside_the_constraints(model):
+    g = torch.Generator().manual_seed(0)
+    x = torch.zeros(64, model.n, dtype=F64)
+    x[:, model.layout.shape] = model.rough_shape()
+    x[:, model.layout.theta] = torch.randn(64, 8, generator=g, dtype=F64) * 1.5
+    p = project_to_constraints(model, x, iterations=50)
+    assert model.constraints.violation(p.numpy()).max() < 1e-6
+    inside = project_to_constraints(model, p)
+    torch.testing.assert_close(inside, p, rtol=0, atol=1e-12)  # feasible points stay put
+
+
+def test_prior_candidates_are_ordered_and_start_at_the_prediction(model, clip):
+    x, _ = clip
+    L = model.layout
+    mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape(),
+                               PipelineConfig().tracker)
+    g = torch.Generator().manual_seed(1)
+    cand, prior = prior_candidates(model, mean, cov, 32, g)
+    assert cand.shape == (3, 32, model.n)
+    torch.testing.assert_close(cand[:, 0], project_to_constraints(model, mean))
+    assert (prior[:, 1:] <= prior[:, :-1] + 1e-12).all()
+    assert model.constraints.violation(cand.reshape(-1, model.n).numpy()).max() < 1e-6
+    other = pose_index(model)
+    rest = torch.ones(model.n, dtype=torch.bool)
+    rest[other] = False
+    assert torch.equal(cand[..., rest], mean[:, None, rest].expand(-1, 32, -1))
+    z = normal_draws(512, 4, torch.Generator().manual_seed(2))
+    assert abs(float(z[1:].mean())) < 0.05 and abs(float(z[1:].std()) - 1) < 0.05
+
+
+def test_downsampling_matches_opencv_area_resize():
+    rng = np.random.default_rng(0)
+    m = (cv2.GaussianBlur(rng.random((40, 48)), (0, 0), 3) > 0.5).astype(np.uint8)
+    ours = downsample_masks(torch.from_numpy(m)[None], 0.25)[0].numpy()
+    ref = cv2.resize(m.astype(np.float32), (12, 10), interpolation=cv2.INTER_AREA) > 0.5
+    assert (ours == ref).mean() >= 0.98  # ties at exactly 0.5 may round either way
+    with pytest.raises(ValueError, match="integer"):
+        downsample_masks(torch.from_numpy(m)[None], 0.3)
+
+
+def test_the_truth_scores_best_among_its_candidates(model, clip):
+    x, masks = clip
+    L = model.layout
+    cm = CoarseMatcher(model, CoarseConfig())
+    tgt = cm.target(torch.from_numpy(masks[:, 1]), F64)
+    mean, cov = initial_belief(model, x[:, 1, L.pose].clone(), model.rough_shape(),
+                               PipelineConfig().tracker)
+    mean[:, L.shape] = x[:, 1, L.shape]
+    cand, prior = prior_candidates(model, mean, cov, 48, torch.Generator().manual_seed(4))
+    res = cm.select(cand, torch.zeros_like(prior), tgt, keep=4)
+    e_truth = cm.energy(x[:, 1:2], tgt)[:, 0]
+    assert (e_truth <= res.energy[:, 0] + 1e-6).all()
+
+
+def test_correspondence_at_the_true_pose(model, clip):
+    x, masks = clip
+    obs = model.observation
+    feats = extract_features(masks[:, 2])
+    table = FingerTable(model)
+    so = SilhouetteObservations.build(model, table, feats, x[:, 2])
+    h = obs(x[:, 2])
+    seen = torch.isfinite(so.y)
+    has_finger = feats.valid.any(1)
+    assert has_finger.any() and seen[has_finger].any(1).all()
+    r = obs.residual(torch.where(seen, so.y, h), h)
+    for k in table.tip_comp.tolist():  # observed tips sit near the model's
+        rows = r[:, 2 * k: 2 * k + 2][so.visible[:, k]]
+        assert rows.numel() == 0 or rows.norm(dim=-1).max() < 4.0
+    assert ((so.match >= 0).sum(1)[has_finger] >= 1).all()
+    assert torch.equal(obs.rows(so.visible), seen)
+
+
+def test_a_hidden_finger_is_not_observed(model, clip):
+    x, _ = clip
+    hide = np.full((3, 4), -1)
+    hide[:, 2] = 1
+    masks = render_masks(model, x, 240, 320, seed=0, ragged=False, hide=hide)
+    so = SilhouetteObservations.build(model, FingerTable(model), extract_features(masks[:, 2]),
+                                      x[:, 2])
+    assert not so.visible[:, model.observation.component("point:2_r23")].any()
+    assert (so.match[:, 1] == -1).all()
+
+
+def _small_config() -> PipelineConfig:
+    return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
+                                              refine_steps=1), init_block_draws=8,
+                          init_starts=2, track_block_draws=6)
+
+
+def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
+    _, masks = clip
+    tr = SilhouetteTracker(model, _small_config())
+    out = tr.track(torch.from_numpy(masks))
+    assert out.mean.shape == (3, 4, model.n) and torch.isfinite(out.mean).all()
+    assert out.candidates.shape == (3, 4, 4, model.n)
+    assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
+    one = tr.track(torch.from_numpy(masks[1:2]))
+    torch.testing.assert_close(one.mean[0], out.mean[1], rtol=1e-4, atol=1e-3)
+
+
+def test_blank_and_bad_masks(model):
+    tr = SilhouetteTracker(model, _small_config())
+    blank = torch.zeros(2, 2, 60, 80, dtype=torch.uint8)
+    out = tr.track(blank)  # nothing seen: no exception, finite estimates
+    assert torch.isfinite(out.mean).all() and (out.fingers_seen == 0).all()
+    with pytest.raises(Exception, match="masks"):
+        tr.track(torch.zeros(60, 80, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="grid_scale"):
+        CoarseConfig(grid_scale=2.0)
+

@@ -1,0 +1,160 @@
+"""Candidate poses for the coarse stage (digest §2): around a motion prediction in order of prior
+probability, or from a rough model and the silhouette's features for the first frame.
+
+Prior order: standard-normal draws ``z`` (scrambled Sobol points through the normal quantile,
+so a small set already covers the space evenly) sorted by ``|z|²``; candidate ``j`` is
+``mean + L z_j`` over the pose entries (t, q, θ), ``L`` the Cholesky factor of the widened
+prediction covariance. Candidate 0 is the prediction itself. Every candidate is pulled into
+the model's constraints (joint limits, coupled joints) so none is impossible.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..model.hand import HandModel
+from ..synth.rotation import axis_angle_to_quat, quat_mul
+
+__all__ = ["normal_draws", "project_to_constraints", "prior_candidates", "pose_index",
+           "initial_candidates"]
+
+
+def pose_index(model: HandModel) -> Tensor:
+    """(d,) state entries the coarse search varies: t, q and the joint angles."""
+    L = model.layout
+    return torch.cat([torch.arange(L.t.start, L.q.stop), torch.arange(L.theta.start,
+                                                                     L.theta.stop)])
+
+
+def normal_draws(N: int, d: int, generator: torch.Generator, dtype=torch.float64) -> Tensor:
+    """(N, d) standard-normal points in order of prior probability (``|z|`` ascending), the
+    first one 0."""
+    seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator))
+    u = torch.quasirandom.SobolEngine(d, scramble=True, seed=seed).draw(N).to(torch.float64)
+    z = math.sqrt(2.0) * torch.erfinv(2 * u.clamp(1e-6, 1 - 1e-6) - 1)
+    z = z[torch.argsort((z * z).sum(-1))]
+    z[0] = 0.0
+    return z.to(dtype)
+
+
+def project_to_constraints(model: HandModel, x: Tensor, iterations: int = 40,
+                           tol: float = 1e-9) -> Tensor:
+    """States pulled into ``lower <= A x <= upper``: alternating an exact clamp of the
+    one-entry rows (bounds) with a simultaneous projection onto the violated coupled rows,
+    until no row is violated by more than ``tol``: x (..., n) -> (..., n)."""
+    A, upper, lower = model.constraints.tensors(x)
+    if A.shape[0] == 0:
+        return x
+    shape = x.shape
+    x = x.reshape(-1, shape[-1])
+    single = (A != 0).sum(1) == 1  # rows on one entry: exact bounds
+    lo_n = x.new_full((shape[-1],), -math.inf)
+    hi_n = x.new_full((shape[-1],), math.inf)
+    if bool(single.any()):
+        As = A[single]
+        col = As.abs().argmax(1)
+        coef = As.gather(1, col[:, None])[:, 0]
+        lo = torch.where(coef > 0, lower[single] / coef, upper[single] / coef)
+        hi = torch.where(coef > 0, upper[single] / coef, lower[single] / coef)
+        lo_n = lo_n.scatter_reduce(0, col, lo, "amax")
+        hi_n = hi_n.scatter_reduce(0, col, hi, "amin")
+    Ac, uc, lc = A[~single], upper[~single], lower[~single]
+    an2 = (Ac * Ac).sum(-1)  # (Kc,)
+    touch = (Ac != 0).to(x.dtype).sum(0).clamp(min=1)  # (n,) coupled rows per entry
+    x = torch.maximum(torch.minimum(x, hi_n), lo_n)
+    for _ in range(iterations if Ac.shape[0] else 0):
+        ax = x @ Ac.T  # (M, Kc)
+        over = (ax - uc).clamp(min=0) - (lc - ax).clamp(min=0)  # + above, - below
+        if not bool((over.abs() > tol).any()):
+            break
+        x = x - ((over / an2) @ Ac) / touch
+        x = torch.maximum(torch.minimum(x, hi_n), lo_n)
+    return x.reshape(shape)
+
+
+def prior_candidates(model: HandModel, mean: Tensor, cov: Tensor, N: int,
+                     generator: torch.Generator, *, spread: float = 1.5,
+                     min_std: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """N candidates per sequence around a prediction, most probable first.
+
+    Args:
+        mean: (B, n), cov: (B, n, n) the motion prediction.
+        N: candidates per sequence.
+        spread: the prediction's std is widened by this factor (the search looks further
+            than the filter believes, so a filter that is too sure can be caught).
+        min_std: (d,) floor of the search std per pose entry (:func:`pose_index` order).
+
+    Returns:
+        ``(x (B, N, n), prior (B, N))`` with ``prior = -|z|²/2`` the log prior of each draw.
+    """
+    idx = pose_index(model).to(mean.device)
+    B, n = mean.shape
+    d = idx.numel()
+    z = normal_draws(N, d, generator, mean.dtype).to(mean.device)  # (N, d)
+    C = cov[:, idx][:, :, idx] * spread**2
+    if min_std is not None:
+        C = C + torch.diag_embed(min_std.to(C) ** 2).expand(B, d, d)
+    C = 0.5 * (C + C.mT) + 1e-9 * torch.eye(d, dtype=C.dtype, device=C.device)
+    Lc, info = torch.linalg.cholesky_ex(C)
+    if bool((info != 0).any()):  # a degenerate prediction: fall back to its diagonal
+        Lc = torch.where((info != 0)[:, None, None],
+                         torch.diag_embed(C.diagonal(dim1=-2, dim2=-1).clamp(min=1e-12).sqrt()),
+                         Lc)
+    x = mean[:, None, :].expand(B, N, n).clone()
+    x[..., idx] = x[..., idx] + z @ Lc.mT  # (B, N, d)
+    return project_to_constraints(model, x), -0.5 * (z * z).sum(-1).expand(B, N)
+
+
+def initial_candidates(model: HandModel, wrist: Tensor, direction: Tensor, scale: Tensor,
+                       N: int, generator: torch.Generator, *, yaw_deg: float = 80.0,
+                       tilt_deg: float = 35.0, shift_px: float = 8.0,
+                       base_quat=(0.0, 1.0, 0.0, 0.0), shape: Tensor | None = None
+                       ) -> Tensor:
+    """N first-frame candidates per sequence from the silhouette alone and a rough model.
+
+    The hand's in-image direction and size come from the features; what a silhouette hides is
+    drawn: the palm's turn about the finger direction (``±yaw_deg``, palm or back to the
+    camera alike), its tilt (``±tilt_deg``), every joint angle uniformly inside its limits.
+
+    Args:
+        wrist: (B, 2) image point of the wrist; direction: (B, 2) unit wrist -> fingers;
+        scale: (B,) image px per model px.
+        shape: (S + 3,) the rough shape (default: the model file's).
+        base_quat: the model's pose with the palm facing the camera and the fingers pointing
+            up in the image (image y down).
+
+    Returns:
+        (B, N, n) candidates, inside the constraints.
+    """
+    L = model.layout
+    B = wrist.shape[0]
+    dt, dev = wrist.dtype, wrist.device
+    shape = model.rough_shape() if shape is None else shape
+    u = normal_draws(N, 3 + 2 + len(model.joint_names), generator, torch.float64)
+    u = (0.5 * (1 + torch.erf(u / math.sqrt(2)))).to(dt).to(dev)  # (N, ·) in (0, 1), even
+    u[0] = 0.5
+    lo, hi = (v.to(dt).to(dev) for v in model.joint_limits())
+    theta = lo + (hi - lo) * u[:, 5:]  # (N, J)
+    yaw = math.radians(yaw_deg) * (2 * u[:, 0] - 1)
+    yaw = torch.where(u[:, 2] < 0.5, yaw, yaw + math.pi)  # palm or back toward the camera
+    tilt = math.radians(tilt_deg) * (2 * u[:, 1] - 1)
+    rv = torch.zeros(N, 3, dtype=dt, device=dev)
+    rv[:, 0], rv[:, 1] = tilt, yaw
+    base = torch.tensor(base_quat, dtype=dt, device=dev)
+    q_local = quat_mul(base.expand(N, 4), axis_angle_to_quat(rv))  # (N, 4) fingers up
+    # roll in the image so the fingers point along `direction` (up is (0, -1))
+    roll = torch.atan2(direction[:, 0], -direction[:, 1])  # (B,) clockwise from up
+    rz = torch.zeros(B, 3, dtype=dt, device=dev)
+    rz[:, 2] = roll
+    q = quat_mul(axis_angle_to_quat(rz)[:, None].expand(B, N, 4), q_local[None].expand(B, N, 4))
+    q = q * scale.sqrt()[:, None, None]
+    x = torch.zeros(B, N, L.n, dtype=dt, device=dev)
+    shift = shift_px * (2 * u[:, 3:5] - 1)  # (N, 2)
+    x[..., L.t] = wrist[:, None] + shift[None]
+    x[..., L.q] = q
+    x[..., L.theta] = theta[None].expand(B, N, -1)
+    x[..., L.shape] = shape.to(dt).to(dev)
+    return project_to_constraints(model, x)

@@ -1,0 +1,282 @@
+"""Coarse matching (digest §2): score candidate silhouettes against the input, keep the best.
+
+Candidates are scored by the soft-silhouette energy ``E`` of :mod:`torchhand.render.score` on a
+coarse raster (``grid_scale`` of the image), as a log-likelihood ``-E / temperature`` plus the
+candidate's log prior. The search runs in prior order and in stages: a sequence whose best
+energy is already below ``good_energy`` after a stage stops there (most tracked frames need
+only the first stage), the others go on with the next, less probable candidates. The ``keep``
+best become the coarse hypotheses; a few gradient steps of the differentiable energy refine
+them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import torch
+import torch.nn.functional as Fn
+from torch import Tensor
+
+from ..model.hand import HandModel
+from ..render.score import Target, prepare_target, silhouette_energy
+from .candidates import pose_index, project_to_constraints
+
+__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "downsample_masks"]
+
+
+@dataclass(frozen=True)
+class CoarseConfig:
+    """Settings of the coarse stage. Pixels are image pixels unless said otherwise."""
+
+    candidates: int = 64
+    """candidates per sequence and tracked frame, in prior order."""
+    init_candidates: int = 4096
+    """candidates per sequence for the first frame (no prediction yet)."""
+    keep: int = 8
+    """candidates kept per sequence (the coarse hypotheses)."""
+    stages: int = 3
+    """the prior-ordered search evaluates its candidates in this many chunks."""
+    good_energy: float = 0.12
+    """a sequence stops searching once its best energy is below this."""
+    grid_scale: float = 0.25
+    """coarse raster pixels per image pixel (240×320 -> 60×80)."""
+    sharpness: float = 5.0
+    """of the soft mask, per grid pixel."""
+    truncation: float = 3.0
+    """grid pixels where the distance terms of the energy saturate."""
+    temperature: float = 0.02
+    """energy -> log-likelihood: ``-E / temperature``."""
+    spread: float = 1.5
+    """the prediction's std is widened by this for the search."""
+    min_translation_std: float = 3.0
+    min_angle_std_deg: float = 6.0
+    min_quat_std: float = 0.02
+    refine_steps: int = 6
+    """gradient steps on the kept candidates (0: none)."""
+    refine_lr_px: float = 1.0
+    refine_lr_deg: float = 2.0
+    refine_lr_quat: float = 0.01
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+                raise ValueError(f"CoarseConfig.{f.name}: expected a number >= 0, got {v!r}")
+        for name in ("candidates", "init_candidates", "keep", "stages"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"CoarseConfig.{name}: expected an int >= 1, got "
+                                 f"{getattr(self, name)!r}")
+        if self.keep > self.candidates:
+            raise ValueError(f"CoarseConfig.keep ({self.keep}) must not exceed candidates "
+                             f"({self.candidates})")
+        if not 0 < self.grid_scale <= 1:
+            raise ValueError(f"CoarseConfig.grid_scale: expected in (0, 1], got "
+                             f"{self.grid_scale!r}")
+
+
+@dataclass
+class CoarseResult:
+    """The kept candidates of B sequences, best first."""
+
+    x: Tensor  # (B, K, n)
+    log_score: Tensor  # (B, K) log-likelihood + log prior
+    energy: Tensor  # (B, K) silhouette energy
+    evaluated: Tensor  # (B,) candidates scored per sequence
+
+
+def downsample_masks(masks: Tensor, scale: float) -> Tensor:
+    """(B, H, W) masks -> (B, h, w) float masks on the coarse grid (block average > 0.5).
+
+    ``1 / scale`` must be an integer (the block side); pixel centres follow ``cv2.resize``.
+    """
+    f = round(1.0 / scale)
+    if abs(f * scale - 1.0) > 1e-9:
+        raise ValueError(f"grid_scale: 1 / grid_scale must be an integer, got {scale!r}")
+    m = (masks != 0).float() if not masks.is_floating_point() else (masks > 0.5).float()
+    if f == 1:
+        return m
+    H, W = m.shape[-2:]
+    m = Fn.pad(m, (0, (-W) % f, 0, (-H) % f))
+    return (Fn.avg_pool2d(m[:, None], f)[:, 0] > 0.5).float()
+
+
+class CoarseMatcher:
+    """Scores and keeps candidate poses of one model against coarse masks."""
+
+    def __init__(self, model: HandModel, config: CoarseConfig = CoarseConfig()):
+        self.model, self.config = model, config
+        L = model.layout
+        idx = pose_index(model)
+        std = torch.empty(idx.numel(), dtype=torch.float64)
+        std[: L.t.stop - L.t.start] = config.min_translation_std
+        std[2:6] = config.min_quat_std
+        std[6:] = math.radians(config.min_angle_std_deg)
+        self.min_std = std
+
+    def target(self, masks: Tensor, dtype=torch.float32) -> Target:
+        """The coarse-grid target of (B, H, W) masks (once per frame)."""
+        c = self.config
+        return prepare_target(downsample_masks(masks, c.grid_scale), c.truncation, dtype)
+
+    def energy(self, x: Tensor, target: Target) -> Tensor:
+        """(B, N, n) -> (B, N) energies (differentiable)."""
+        c = self.config
+        return silhouette_energy(self.model, x, target, sharpness=c.sharpness,
+                                 scale=c.grid_scale)
+
+    def select(self, x: Tensor, log_prior: Tensor, target: Target, keep: int | None = None
+               ) -> CoarseResult:
+        """Score ``x`` (B, N, n) in prior order, stage by stage; keep the best.
+
+        Args:
+            log_prior: (B, N) log prior of each candidate (x is in descending prior order).
+        """
+        c = self.config
+        K = keep or c.keep
+        B, N, n = x.shape
+        dev = x.device
+        stages = max(1, min(c.stages, N // max(K, 1)))
+        bounds = [round(N * s / stages) for s in range(stages + 1)]
+        evaluated = torch.zeros(B, dtype=torch.long, device=dev)
+        todo = torch.arange(B, device=dev)
+        kept_x = x.new_zeros(B, K, n)
+        kept_s = x.new_full((B, K), -math.inf)
+        kept_e = x.new_full((B, K), math.inf)
+        for s in range(stages):
+            lo, hi = bounds[s], bounds[s + 1]
+            if todo.numel() == 0 or hi <= lo:
+                break
+            xs = x[todo, lo:hi]
+            sub = _subset(target, todo)
+            with torch.no_grad():
+                e = self.energy(xs, sub)  # (b, hi - lo)
+            score = -e / c.temperature + log_prior[todo, lo:hi]
+            evaluated[todo] += hi - lo
+            cand_x = torch.cat([kept_x[todo], xs], 1)
+            cand_s = torch.cat([kept_s[todo], score], 1)
+            cand_e = torch.cat([kept_e[todo], e], 1)
+            top = cand_s.topk(min(K, cand_s.shape[1]), dim=1).indices
+            kept_x[todo] = cand_x.gather(1, top[..., None].expand(-1, -1, n))
+            kept_s[todo] = cand_s.gather(1, top)
+            kept_e[todo] = cand_e.gather(1, top)
+            todo = todo[kept_e[todo].amin(1) > c.good_energy]
+        return CoarseResult(kept_x, kept_s, kept_e, evaluated)
+
+    def refine(self, res: CoarseResult, target: Target, log_prior_fn=None) -> CoarseResult:
+        """A few gradient steps of the energy on the kept candidates' pose (t, q, θ), in
+        units where one step moves about ``refine_lr_*``; re-sorted afterwards.
+
+        Args:
+            log_prior_fn: maps (B, K, n) states to (B, K) log prior (differentiable) or None.
+        """
+        c = self.config
+        if c.refine_steps == 0:
+            return res
+        idx = pose_index(self.model).to(res.x.device)
+        unit = torch.empty(idx.numel(), dtype=res.x.dtype, device=res.x.device)
+        unit[:2], unit[2:6] = c.refine_lr_px, c.refine_lr_quat
+        unit[6:] = math.radians(c.refine_lr_deg)
+        x0 = res.x.detach()
+        u = torch.zeros(x0.shape[:-1] + (idx.numel(),), dtype=x0.dtype, device=x0.device,
+                        requires_grad=True)
+        opt = torch.optim.Adam([u], lr=1.0)
+        valid = torch.isfinite(res.log_score)
+
+        def states(u):
+            x = x0.clone()
+            x[..., idx] = x0[..., idx] + u * unit
+            return x
+
+        for _ in range(c.refine_steps):
+            opt.zero_grad()
+            x = states(u)
+            obj = self.energy(x, target) / c.temperature
+            if log_prior_fn is not None:
+                obj = obj - log_prior_fn(x)
+            torch.where(valid, obj, 0.0).sum().backward()
+            opt.step()
+        with torch.no_grad():
+            x = project_to_constraints(self.model, states(u))
+            e = self.energy(x, target)
+            lp = log_prior_fn(x) if log_prior_fn is not None else 0.0
+            s = torch.where(valid, -e / c.temperature + lp, -math.inf)
+            # keep a refinement only where it helped
+            better = s > res.log_score
+            x = torch.where(better[..., None], x, res.x)
+            s = torch.where(better, s, res.log_score)
+            e = torch.where(better, e, res.energy)
+            order = s.argsort(1, descending=True)
+            n = x.shape[-1]
+            return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
+                                s.gather(1, order), e.gather(1, order), res.evaluated)
+
+
+def finger_blocks(model: HandModel) -> list[Tensor]:
+    """Per finger, the state entries of its joint angles."""
+    L = model.layout
+    out = []
+    for f in model.spec.fingers:
+        out.append(torch.tensor([L.index(j.name) for j in f.joints]))
+    return out
+
+
+def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: int,
+                 generator: torch.Generator, rounds: int = 2, std: Tensor | None = None
+                 ) -> CoarseResult:
+    """Coordinate search over fingers: each finger's joints are redrawn (uniformly inside
+    their limits, ``draws`` per start) with the rest of the pose fixed, and the best kept; the
+    silhouette energy nearly separates over fingers, so this finds what joint draws over all
+    fingers at once would need exponentially many candidates for.
+
+    Args:
+        start: (B, S, n) starting poses (e.g. the best of a first, global search).
+        std: (B, J) per-joint std (rad) to draw around the current pose (prior order), or
+            None to draw uniformly inside the limits.
+
+    Returns:
+        The S improved starts, best first.
+    """
+    from .candidates import normal_draws
+
+    model = matcher.model
+    B, S, n = start.shape
+    lo, hi = (v.to(start) for v in model.joint_limits())
+    th0 = model.layout.theta.start
+    x = start.clone()
+    with torch.no_grad():
+        e_best = matcher.energy(x, target)  # (B, S)
+    for _ in range(rounds):
+        for cols in finger_blocks(model):
+            cols = cols.to(start.device)
+            j = cols - th0
+            z = normal_draws(draws, len(cols), generator, torch.float64).to(start)
+            cand = x[:, :, None].expand(B, S, draws, n).clone()
+            if std is None:
+                u = 0.5 * (1 + torch.erf(z / math.sqrt(2)))
+                cand[..., cols] = lo[j] + (hi[j] - lo[j]) * u  # (D, nj) uniform in limits
+            else:
+                cand[..., cols] = x[:, :, None, cols] + z * std[:, None, None, j]
+            cand = project_to_constraints(model, cand).reshape(B, S * draws, n)
+            with torch.no_grad():
+                e = matcher.energy(cand, target).reshape(B, S, draws)
+            e_min, arg = e.min(-1)
+            better = e_min < e_best
+            pick = cand.reshape(B, S, draws, n).gather(
+                2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
+            x = torch.where(better[..., None], pick, x)
+            e_best = torch.where(better, e_min, e_best)
+    score = -e_best / matcher.config.temperature
+    order = score.argsort(1, descending=True)
+    return CoarseResult(x.gather(1, order[..., None].expand(B, S, n)), score.gather(1, order),
+                        e_best.gather(1, order),
+                        torch.full((B,), S * draws * rounds * len(finger_blocks(model)),
+                                   dtype=torch.long, device=start.device))
+
+
+def _subset(target: Target, rows: Tensor) -> Target:
+    """The target of sequences ``rows``."""
+    if rows.numel() == target.B:
+        return target
+    return Target(target.mask[rows], target.t[rows], target.dt[rows], target.maps[rows],
+                  target.count[rows], target.total[rows], target.truncation, target.grid)

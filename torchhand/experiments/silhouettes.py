@@ -1,0 +1,114 @@
+"""Tracking from silhouettes (digest §2, §6): masks rendered by an independent renderer.
+
+For each model and user, ``seeds`` sequences of smooth synthetic motion are rendered to
+240×320 masks by OpenCV polygon filling (:mod:`torchhand.synth.silhouettes`, not the soft
+rasteriser the tracker uses), with ragged ±1 px edges and a few frames per sequence where one
+finger is hidden. The tracker starts from the model file's rough shape and no pose.
+
+View: the palm is turned ``yaw_deg`` about the finger direction (a three-quarter view). Facing
+the camera squarely, finger flexion happens purely in depth and a silhouette shows it only by
+foreshortening.
+
+Metrics per model and user (frames are 1-based in the names, as in the paper):
+    ``joint_rmse_deg``         all joint angles, frames 20..T;
+    ``r13_abs_err_median_px``  median over seeds of |r13 error| at the last frame;
+    ``r13_coverage_2sigma``    fraction of seeds with the true r13 within ±2σ there;
+    ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
+                               candidates, within 10° on every joint.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import torch
+
+from ..model.hand import load_model
+from ..synth import Motion, pick_occlusions, render_masks, synthesize_motion
+from ..synth.rotation import axis_angle_to_quat, quat_mul
+from ..track import PipelineConfig, SilhouetteTracker
+from .paper import USERS
+
+__all__ = ["SilhouetteExperiment", "run_silhouette_experiment", "users_for"]
+
+
+def users_for(model) -> dict[str, tuple[float, ...]]:
+    """The paper's two users for two_finger; for other models two sizes of the rough shape."""
+    if model.name == "two_finger":
+        return dict(USERS)
+    r = model.rough_shape()
+    return {"small": tuple((r * 0.93).tolist()), "large": tuple((r * 1.07).tolist())}
+
+
+@dataclass(frozen=True)
+class SilhouetteExperiment:
+    seeds: int = 100
+    frames: int = 55
+    models: tuple[str, ...] = ("two_finger", "five_finger")
+    height: int = 240
+    width: int = 320
+    yaw_deg: float = 45.0
+    scale: float = 0.8
+    hidden_frames: int = 3
+    seed: int = 0
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+
+def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
+    L = model.layout
+    err = torch.remainder(track.mean[..., L.theta] - x[..., L.theta] + math.pi,
+                          2 * math.pi) - math.pi
+    first = min(19, x.shape[1] - 1)
+    i13 = L.index("r13")
+    e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
+    cand = track.candidates[..., L.theta] - x[:, :, None, L.theta]
+    cand = torch.remainder(cand + math.pi, 2 * math.pi) - math.pi
+    within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
+    return {"joint_rmse_deg": float(torch.rad2deg(err[:, first:].pow(2).mean().sqrt())),
+            "r13_abs_err_median_px": float(e13.median()),
+            "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
+            "candidate_recall": float(within.double().mean()),
+            "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
+            "observed_rows_per_frame": float(track.observed_rows.double().mean()),
+            "finite": bool(torch.isfinite(track.mean).all())}
+
+
+def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment(),
+                              progress=None) -> dict:
+    out: dict = {}
+    timing: dict = {}
+    for mi, name in enumerate(exp.models):
+        model = load_model(name)
+        users = users_for(model)
+        shapes = torch.cat([torch.tensor(v, dtype=torch.float64).expand(exp.seeds, -1)
+                            for v in users.values()])
+        B = shapes.shape[0]
+        g = torch.Generator().manual_seed(exp.seed + 100 * mi)
+        yaw = torch.tensor([0.0, math.radians(exp.yaw_deg), 0.0], dtype=torch.float64)
+        base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
+                        axis_angle_to_quat(yaw))
+        motion = Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0))
+        x = synthesize_motion(model, shapes, exp.frames, g, motion)
+        hide = pick_occlusions(B, exp.frames, len(model.spec.fingers),
+                               per_sequence=exp.hidden_frames, seed=exp.seed + 1)
+        masks = render_masks(model, x, exp.height, exp.width, seed=exp.seed + 2, hide=hide)
+        tracker = SilhouetteTracker(model, exp.pipeline)
+        t0 = time.perf_counter()
+        track = tracker.track(torch.from_numpy(masks), progress=(
+            (lambda t, T, n=name: progress(f"{n}: frame {t}/{T}")) if progress else None))
+        timing[name] = {"seconds": time.perf_counter() - t0, "stages": track.seconds,
+                        "sequences": B, "frames": exp.frames}
+        xf = x.to(track.mean.dtype)
+        out[name] = {}
+        for u, user in enumerate(users):
+            sl = slice(u * exp.seeds, (u + 1) * exp.seeds)
+            sub = type(track)(*(getattr(track, f)[sl] for f in (
+                "mean", "std", "n_live", "spawned", "rejected", "candidates", "coarse_energy",
+                "observed_rows", "fingers_seen")))
+            out[name][user] = _metrics(sub, xf[sl], model)
+    out["settings"] = {k: v for k, v in asdict(exp).items() if k != "pipeline"}
+    out["settings"]["pipeline"] = asdict(exp.pipeline)
+    out["timing"] = timing
+    return out

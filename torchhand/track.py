@@ -1,0 +1,281 @@
+"""From silhouette video to pose and shape: the whole pipeline, batched over sequences.
+
+Data flow per frame, for B sequences at once::
+
+    masks (B, H, W) ──► features (protrusions, tips, centrelines, palm lines, wrist)
+          │                                   │
+          └─► coarse grid ─► coarse matching ─┴─► correspondence ─► y, R (B, m)
+                 ▲              (candidates around the                      │
+                 │               prediction, prior order)                   ▼
+       hypotheses' prediction ◄──────────────── multi-hypothesis constrained EKF
+
+The first frame has no prediction: the coarse stage starts from the rough model alone (the
+hand's image direction, position and size from the features; orientation and joint angles
+searched), and its best candidates become the initial hypotheses.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .coarse.candidates import initial_candidates, prior_candidates
+from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
+from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, block_search
+from .core import check_shape
+from .features import FeatureConfig, HandFeatures, extract_features
+from .model.hand import HandModel
+from .tracker import TrackerConfig
+from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
+
+__all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
+
+
+def _default_tracker() -> TrackerConfig:
+    return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0,
+                         init_quat_std=0.05, init_translation_std=4.0, reject_below=4.0)
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of every stage."""
+
+    tracker: TrackerConfig = field(default_factory=_default_tracker)
+    coarse: CoarseConfig = CoarseConfig()
+    observation: ObservationConfig = ObservationConfig()
+    features: FeatureConfig = FeatureConfig()
+    init_block_draws: int = 48
+    """first frame: joint draws per finger and start in the coordinate search."""
+    init_starts: int = 4
+    """first frame: best global candidates the coordinate search refines."""
+    track_block_draws: int = 24
+    """tracked frames: joint draws per finger around the best candidate (0: none)."""
+    coarse_angle_std_deg: float = 10.0
+    """the best coarse candidate also enters the filter as a measurement of the pose (joint
+    angles with this std; 0 switches it off), so the filter cannot drift away from the
+    silhouette where the features are few (a curled or hidden finger)."""
+    coarse_translation_std: float = 4.0
+    coarse_quat_std: float = 0.05
+    seed: int = 0
+
+
+@dataclass
+class SilhouetteTrack:
+    """Per-frame results of B sequences."""
+
+    mean: Tensor  # (B, T, n) the most probable hypothesis
+    std: Tensor  # (B, T, n)
+    n_live: Tensor  # (B, T) hypotheses alive
+    spawned: Tensor  # (B, T) branches spawned
+    rejected: Tensor  # (B, T) hypotheses rejected by a constraint
+    candidates: Tensor  # (B, T, K, n) the coarse candidates kept
+    coarse_energy: Tensor  # (B, T) best silhouette energy
+    observed_rows: Tensor  # (B, T) rows of h filled from the features
+    fingers_seen: Tensor  # (B, T) fingers matched to a protrusion
+    seconds: dict = field(default_factory=dict)  # time per stage
+
+
+class SilhouetteTracker:
+    """Tracks hands in silhouette sequences.
+
+    Args:
+        model: the hand model (its rough shape is the starting shape).
+        config: settings of every stage.
+    """
+
+    def __init__(self, model: HandModel, config: PipelineConfig = PipelineConfig()):
+        self.model, self.config = model, config
+        self.matcher = CoarseMatcher(model, config.coarse)
+        self.filter = MultiHypothesisEKF(model, config.tracker)
+        self.table = FingerTable(model)
+
+    # ------------------------------------------------------------------------ first frame
+    def _rough_placement(self, feats: HandFeatures, dtype) -> tuple[Tensor, Tensor, Tensor]:
+        """(wrist (B, 2), direction (B, 2), scale (B,)) of each hand from its features."""
+        model = self.model
+        B = len(feats)
+        u = feats.direction.to(dtype)
+        u = torch.where(torch.isfinite(u).all(-1, keepdim=True), u,
+                        torch.tensor([0.0, -1.0], dtype=dtype))
+        area = feats.masks.flatten(1).sum(-1).to(dtype)
+        ys, xs = torch.meshgrid(torch.arange(feats.masks.shape[1]),
+                                torch.arange(feats.masks.shape[2]), indexing="ij")
+        m = feats.masks.to(dtype)
+        cen = torch.stack([(m * xs).flatten(1).sum(-1), (m * ys).flatten(1).sum(-1)], -1) \
+            / area.clamp(min=1)[:, None]
+        wrist = torch.where(feats.wrist_valid[:, None], feats.wrist.to(dtype),
+                            cen - 0.5 * u * area.clamp(min=1).sqrt()[:, None])
+        # the rough model's silhouette area at scale 1 (palm face + straight fingers)
+        r = model.rough_shape()
+        L = model.layout
+        thick = torch.tensor([j.link.thickness for f in model.spec.fingers for j in f.joints
+                              if j.link is not None], dtype=torch.float64)
+        lengths = r[: L.r.stop - L.r.start]
+        model_area = float(r[-3] * r[-2] + (lengths * thick).sum())
+        # fingers are often bent: the hand looks smaller than straight, so aim a bit low
+        scale = (area / (0.8 * model_area)).clamp(min=0.05).sqrt()
+        return wrist, u, scale
+
+    def initialise(self, feats: HandFeatures, target, generator: torch.Generator,
+                   dtype=torch.float32) -> CoarseResult:
+        """The first frame's coarse candidates from the rough model and the features."""
+        cfg = self.config
+        wrist, u, scale = self._rough_placement(feats, dtype)
+        N = cfg.coarse.init_candidates
+        # a few sizes around the area estimate, the wrist ± a few px: all in the draws
+        x = torch.cat([initial_candidates(self.model, wrist, u, scale * f, N // 3, generator)
+                       for f in (0.85, 1.0, 1.15)], 1).to(dtype)
+        res = self.matcher.select(x, torch.zeros(x.shape[:2], dtype=dtype), target,
+                                  keep=max(cfg.init_starts, cfg.coarse.keep))
+        starts = res.x[:, : cfg.init_starts]
+        blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator)
+        merged = CoarseResult(torch.cat([blk.x, res.x[:, cfg.init_starts:]], 1),
+                              torch.cat([blk.log_score, res.log_score[:, cfg.init_starts:]], 1),
+                              torch.cat([blk.energy, res.energy[:, cfg.init_starts:]], 1),
+                              res.evaluated + blk.evaluated)
+        order = merged.log_score.argsort(1, descending=True)[:, : cfg.coarse.keep]
+        n = x.shape[-1]
+        kept = CoarseResult(merged.x.gather(1, order[..., None].expand(-1, -1, n)),
+                            merged.log_score.gather(1, order), merged.energy.gather(1, order),
+                            merged.evaluated)
+        return self.matcher.refine(kept, target)
+
+    def _initial_set(self, res: CoarseResult) -> HypothesisSet:
+        """The best coarse candidates as the first hypotheses, with the prior's spread."""
+        from .tracker import initial_belief
+
+        model, cfg = self.model, self.config.tracker
+        L = model.layout
+        H = cfg.hypotheses
+        B = res.x.shape[0]
+        k = min(H, res.x.shape[1])
+        x = res.x[:, :k]
+        mean, cov = initial_belief(model, x.reshape(B * k, -1)[:, L.pose].clone(),
+                                   model.rough_shape().to(x.dtype), cfg)
+        mean[:, L.dtheta] = 0.0
+        hs = HypothesisSet.from_belief(mean.reshape(B, k, -1)[:, 0],
+                                       cov.reshape(B, k, L.n, L.n)[:, 0], H)
+        hs.mean[:, :k] = mean.reshape(B, k, -1)
+        hs.cov[:, :k] = cov.reshape(B, k, L.n, L.n)
+        # weights from the coarse scores, tempered: the first frame decides little
+        lw = (res.log_score[:, :k] - res.log_score[:, :1]) * 0.25
+        keep = lw > math.log(cfg.prune_weight)
+        hs.active[:, :k] = keep
+        lw = torch.where(keep, lw, -math.inf)
+        hs.log_weight[:, :k] = lw - torch.logsumexp(lw, 1, keepdim=True)
+        return hs
+
+    def _coarse_measurement(self, hs: HypothesisSet, x_ref: Tensor) -> HypothesisSet:
+        """A linear update of every hypothesis with the pose of the best coarse candidate."""
+        from .coarse.candidates import pose_index
+        from .filter.ekf import _update_impl
+
+        cfg = self.config
+        idx = pose_index(self.model).to(x_ref.device)
+        B, H, n = hs.mean.shape
+        d = idx.numel()
+        Hm = torch.zeros(d, n, dtype=x_ref.dtype, device=x_ref.device)
+        Hm[torch.arange(d), idx] = 1.0
+        std = torch.full((d,), math.radians(cfg.coarse_angle_std_deg), dtype=x_ref.dtype)
+        std[:2], std[2:6] = cfg.coarse_translation_std, cfg.coarse_quat_std
+        y = x_ref[:, idx].unsqueeze(1).expand(B, H, d).reshape(B * H, d)
+        mean, cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
+        y_hat = mean[:, idx]
+        # the quaternion's sign is free (q and -q are one pose): measure the nearer one
+        flip = ((y[:, 2:6] * y_hat[:, 2:6]).sum(-1) < 0)[:, None]
+        y = torch.cat([y[:, :2], torch.where(flip, -y[:, 2:6], y[:, 2:6]), y[:, 6:]], 1)
+        mean, cov, _ = _update_impl(mean, cov, y, y_hat, Hm.expand(B * H, d, n),
+                                    (std ** 2).to(y).expand(B * H, d), None)
+        return HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
+                             hs.log_weight)
+
+    # ------------------------------------------------------------------------------ frames
+    def track(self, masks: Tensor | np.ndarray, progress=None,
+              initial: HypothesisSet | None = None) -> SilhouetteTrack:
+        """Track B sequences of T masks.
+
+        Args:
+            masks: (B, T, H, W) bool/uint8 silhouettes.
+            progress: optional callable ``(t, T)`` after each frame.
+            initial: a belief to continue from (the hypotheses after the frame before
+                ``masks[:, 0]``), instead of the first-frame search.
+
+        Returns:
+            A :class:`SilhouetteTrack`.
+        """
+        masks = torch.as_tensor(masks)
+        dims = check_shape(masks, "B T H W", name="masks",
+                           hint="B sequences of T binary silhouettes")
+        B, T = dims["B"], dims["T"]
+        cfg = self.config
+        dtype = torch.float32
+        g = torch.Generator().manual_seed(cfg.seed)
+        secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
+        out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
+                               "fingers")}
+        hs = initial
+        if hs is not None and hs.mean.shape[0] != B:
+            raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
+                             f"{hs.mean.shape[0]}")
+        for t in range(T):
+            t0 = time.perf_counter()
+            feats = extract_features(masks[:, t], cfg.features)
+            t1 = time.perf_counter()
+            target = self.matcher.target(masks[:, t], dtype)
+            if hs is None:
+                res = self.initialise(feats, target, g, dtype)
+                hs = self._initial_set(res)
+            else:
+                hs = self.filter.predict(hs)
+                b = hs.best
+                pm = hs.mean[torch.arange(B), b]
+                pc = hs.cov[torch.arange(B), b]
+                cand, lp = prior_candidates(self.model, pm, pc, cfg.coarse.candidates, g,
+                                            spread=cfg.coarse.spread,
+                                            min_std=self.matcher.min_std)
+                res = self.matcher.select(cand, lp, target)
+                if cfg.track_block_draws:
+                    th = self.model.layout.theta
+                    sd = pc[:, th, th].diagonal(dim1=-2, dim2=-1).sqrt() * cfg.coarse.spread
+                    sd = sd.clamp(min=math.radians(cfg.coarse.min_angle_std_deg))
+                    blk = block_search(self.matcher, res.x[:, :1], target,
+                                       cfg.track_block_draws, g, rounds=1, std=sd)
+                    better = blk.energy[:, 0] < res.energy[:, 0]
+                    res.x[:, 0] = torch.where(better[:, None], blk.x[:, 0], res.x[:, 0])
+                    res.energy[:, 0] = torch.where(better, blk.energy[:, 0], res.energy[:, 0])
+            t2 = time.perf_counter()
+            sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
+                                                cfg.observation)
+            hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2)
+            if cfg.coarse_angle_std_deg > 0:
+                hs = self._coarse_measurement(hs, res.x[:, 0])
+            t3 = time.perf_counter()
+            secs["features"] += t1 - t0
+            secs["coarse"] += t2 - t1
+            secs["filter"] += t3 - t2
+            bi = hs.best
+            ar = torch.arange(B)
+            out["mean"].append(hs.mean[ar, bi])
+            out["std"].append(hs.cov[ar, bi].diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+            out["live"].append(hs.n_live)
+            out["sp"].append(info["spawned"])
+            out["rej"].append(info["rejected"])
+            out["cand"].append(res.x)
+            out["energy"].append(res.energy[:, 0])
+            out["rows"].append(torch.isfinite(sobs.y).sum(-1))
+            out["fingers"].append((sobs.match >= 0).sum(-1))
+            if progress:
+                progress(t + 1, T)
+        st = lambda k: torch.stack(out[k], 1)  # noqa: E731
+        return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
+                               st("cand"), st("energy"), st("rows"), st("fingers"), secs)
+
+
+def with_tracker(config: PipelineConfig, **changes) -> PipelineConfig:
+    """``config`` with tracker fields replaced."""
+    return replace(config, tracker=replace(config.tracker, **changes))
