@@ -29,6 +29,8 @@ from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObs
 from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, block_search
 from .core import check_shape
 from .features import FeatureConfig, HandFeatures, extract_features
+from .features.distance import SignedDistance
+from .model.outline import OutlineSamples
 from .model.hand import HandModel
 from .tracker import TrackerConfig
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
@@ -37,7 +39,7 @@ __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
 
 
 def _default_tracker() -> TrackerConfig:
-    return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0,
+    return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0, accel_std_deg=5.0,
                          init_quat_std=0.05, init_translation_std=4.0, reject_below=4.0)
 
 
@@ -53,9 +55,20 @@ class PipelineConfig:
     """first frame: joint draws per finger and start in the coordinate search."""
     init_starts: int = 4
     """first frame: best global candidates the coordinate search refines."""
-    track_block_draws: int = 24
-    """tracked frames: joint draws per finger around the best candidate (0: none)."""
-    coarse_angle_std_deg: float = 10.0
+    track_block_draws: int = 32
+    """tracked frames: joint draws per finger, half around the best candidate and half
+    anywhere inside the limits (0: none)."""
+    contour_std: float = 1.5
+    """px: the silhouette boundary as an observation (model outline samples against the
+    mask's signed distance); 0 switches it off."""
+    contour_saturation: float = 15.0
+    """px: outline samples farther than this from the boundary are not used (a part the mask
+    does not show: occluded, or another model's hand)."""
+    contour_iterations: int = 2
+    start_at_coarse: bool = True
+    """the most probable hypothesis' iterated update starts at the best coarse match (the
+    prior is still the prediction): a far-off prediction is outside the outline's pull."""
+    coarse_angle_std_deg: float = 0.0
     """the best coarse candidate also enters the filter as a measurement of the pose (joint
     angles with this std; 0 switches it off), so the filter cannot drift away from the
     silhouette where the features are few (a curled or hidden finger)."""
@@ -93,6 +106,7 @@ class SilhouetteTracker:
         self.matcher = CoarseMatcher(model, config.coarse)
         self.filter = MultiHypothesisEKF(model, config.tracker)
         self.table = FingerTable(model)
+        self.outline = OutlineSamples(model)
 
     # ------------------------------------------------------------------------ first frame
     def _rough_placement(self, feats: HandFeatures, dtype) -> tuple[Tensor, Tensor, Tensor]:
@@ -169,6 +183,41 @@ class SilhouetteTracker:
         lw = torch.where(keep, lw, -math.inf)
         hs.log_weight[:, :k] = lw - torch.logsumexp(lw, 1, keepdim=True)
         return hs
+
+    def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
+                        start: Tensor | None = None) -> HypothesisSet:
+        """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
+        outline sample's signed distance to the mask boundary should be 0 (std
+        ``contour_std``, inflated for large residuals so a mismatched part pulls gently)."""
+        from .filter.ekf import _update_impl
+
+        cfg = self.config
+        B, H, n = hs.mean.shape
+        prior_mean, prior_cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
+        x_lin = prior_mean
+        if start is not None:  # the best hypothesis starts where the coarse match is, if closer
+            best = torch.arange(H)[None] == hs.best[:, None]
+            x_lin = torch.where(best[..., None], start[:, None].to(hs.mean), hs.mean)
+            x_lin = x_lin.reshape(B * H, n)
+        K = self.outline.K
+        rows = None
+        info = None
+        cov = prior_cov
+        for it in range(cfg.contour_iterations):
+            p, J, vis = self.outline.points_and_jacobian(x_lin)  # (BH, K, 2), (BH, K, 2, n)
+            d, g, ok = sd.sample(p.reshape(B, H * K, 2))
+            d, g, ok = d.reshape(B * H, K), g.reshape(B * H, K, 2), ok.reshape(B * H, K)
+            Hm = (g[..., None] * J).sum(-2)  # (BH, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x
+            if rows is None:  # which samples count is decided at the prediction
+                rows = vis & ok & (d.abs() < cfg.contour_saturation)
+                var = cfg.contour_std ** 2 * (1 + (d / (3 * cfg.contour_std)) ** 2)
+            y_hat = d + (Hm @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
+            x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
+                                            Hm, var, rows)
+        ll = info.log_likelihood.reshape(B, H)
+        lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
+        lw = lw - torch.logsumexp(lw, 1, keepdim=True)
+        return HypothesisSet(x_lin.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
 
     def _coarse_measurement(self, hs: HypothesisSet, x_ref: Tensor) -> HypothesisSet:
         """A linear update of every hypothesis with the pose of the best coarse candidate."""
@@ -251,7 +300,10 @@ class SilhouetteTracker:
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)
-            hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2)
+            start = res.x[:, 0] if cfg.start_at_coarse else None
+            hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)
+            if cfg.contour_std > 0:
+                hs = self._contour_update(hs, SignedDistance(feats.masks, dtype), start)
             if cfg.coarse_angle_std_deg > 0:
                 hs = self._coarse_measurement(hs, res.x[:, 0])
             t3 = time.perf_counter()

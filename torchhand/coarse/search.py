@@ -50,7 +50,7 @@ class CoarseConfig:
     spread: float = 1.5
     """the prediction's std is widened by this for the search."""
     min_translation_std: float = 3.0
-    min_angle_std_deg: float = 6.0
+    min_angle_std_deg: float = 10.0
     min_quat_std: float = 0.02
     refine_steps: int = 6
     """gradient steps on the kept candidates (0: none)."""
@@ -252,11 +252,14 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
             j = cols - th0
             z = normal_draws(draws, len(cols), generator, torch.float64).to(start)
             cand = x[:, :, None].expand(B, S, draws, n).clone()
+            u = 0.5 * (1 + torch.erf(z / math.sqrt(2)))
+            uniform = lo[j] + (hi[j] - lo[j]) * u  # (D, nj) uniform in the limits
             if std is None:
-                u = 0.5 * (1 + torch.erf(z / math.sqrt(2)))
-                cand[..., cols] = lo[j] + (hi[j] - lo[j]) * u  # (D, nj) uniform in limits
-            else:
-                cand[..., cols] = x[:, :, None, cols] + z * std[:, None, None, j]
+                cand[..., cols] = uniform
+            else:  # the first half near the current pose, the rest anywhere (a jump)
+                local = x[:, :, None, cols] + z * std[:, None, None, j]
+                far = torch.arange(draws, device=start.device) >= (draws + 1) // 2
+                cand[..., cols] = torch.where(far[:, None], uniform, local)
             cand = project_to_constraints(model, cand).reshape(B, S * draws, n)
             with torch.no_grad():
                 e = matcher.energy(cand, target).reshape(B, S, draws)

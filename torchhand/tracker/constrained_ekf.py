@@ -102,7 +102,8 @@ class ConstrainedEKF:
         return _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
 
     def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
-                noise_var: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+                noise_var: Tensor | None = None, start: Tensor | None = None
+                ) -> tuple[Tensor, Tensor, Tensor]:
         """Truncate a prediction by the constraints, then the (iterated) update with ``y``.
 
         Args:
@@ -111,6 +112,8 @@ class ConstrainedEKF:
             visible: (B, C) bool component visibility, or None.
             noise_var: (B, m) per-row observation variances for this frame (e.g. from a
                 feature extractor), or None for the config's.
+            start: (B, n) where the iterated update first linearises h (e.g. a coarse
+                match), or None for the (truncated) prediction. The prior stays the prediction.
 
         Returns:
             ``(mean, cov, log_likelihood (B,))``.
@@ -122,7 +125,7 @@ class ConstrainedEKF:
             mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
                                        lower.expand(B, -1), self.config.skip_above)
         obs = self.model.observation
-        prior_mean, prior_cov, x_lin = mean, cov, mean
+        prior_mean, prior_cov, x_lin = mean, cov, mean if start is None else start.to(mean)
         for it in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
             y_hat, H, ell = obs.value_and_jacobian(x_lin)
             if it == 0:  # which lines have a direction is decided once, at the prediction

@@ -263,13 +263,16 @@ class MultiHypothesisEKF:
                              hs.log_weight)
 
     def correct(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None,
-                noise_var: Tensor | None = None) -> tuple[HypothesisSet, dict[str, Tensor]]:
+                noise_var: Tensor | None = None, start: Tensor | None = None
+                ) -> tuple[HypothesisSet, dict[str, Tensor]]:
         """Spawn, truncate + update, reject, merge: the frame after the prediction.
 
         Args:
             hs: the predicted set.
             y: (B, m) observations; visible: (B, C) bool or None; noise_var: (B, m) per-row
                 variances or None (the config's).
+            start: (B, n) where the update of each sequence's most probable hypothesis first
+                linearises h (e.g. a coarse match), or None (the prediction, as for the rest).
 
         Returns:
             ``(set, info)``: info holds (B,) ``spawned``, ``rejected`` counts and (B, H)
@@ -279,8 +282,12 @@ class MultiHypothesisEKF:
         hs, spawned = self.spawn(hs)
         rep = lambda v: None if v is None else v.unsqueeze(1).expand(  # noqa: E731
             B, H, *v.shape[1:]).reshape(B * H, *v.shape[1:])
+        x0 = None
+        if start is not None:
+            best = torch.arange(H, device=hs.mean.device)[None] == hs.best[:, None]  # (B, H)
+            x0 = torch.where(best[..., None], start[:, None].to(hs.mean), hs.mean).reshape(B * H, n)
         mean, cov, ll = self.ekf.correct(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n),
-                                         rep(y), rep(visible), rep(noise_var))
+                                         rep(y), rep(visible), rep(noise_var), x0)
         ll = ll.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)

@@ -1,0 +1,187 @@
+"""Points on the model's image outline, with their Jacobians: the model side of a contour
+observation (each point should lie on the observed silhouette's boundary).
+
+The parts are those of the renderer (:mod:`torchhand.render.primitives`): every finger link a
+capsule (radius ``thickness/2`` times the image scale), the palm a box. Samples:
+
+- each capsule's two sides at ``side_fractions`` of its length, ``a + f (b - a) ± r n̂``;
+- the end cap of every finger's last link at ``cap_angles`` from its axis;
+- points along the palm box's 12 edges (``box_fractions``), of which only those on the
+  projected box's outline count.
+
+A sample counts (``visible``) only where it is on the outline of the whole hand: not inside
+another part (a finger over the palm, two fingers crossing), and for the palm on its hexagon.
+Jacobians are analytic, from the keypoints' (``Kinematics`` + ``Camera``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .hand import HandModel
+
+__all__ = ["OutlineSamples"]
+
+
+def _rot90(v: Tensor) -> Tensor:
+    return torch.stack([-v[..., 1], v[..., 0]], -1)
+
+
+class OutlineSamples:
+    """Outline sample points of a hand model.
+
+    Args:
+        model: the hand.
+        side_fractions: positions along each capsule where both sides are sampled.
+        cap_angles_deg: angles from the axis of the tip cap samples.
+        box_fractions: positions along each palm box edge.
+    """
+
+    def __init__(self, model: HandModel, side_fractions=(0.2, 0.5, 0.8),
+                 cap_angles_deg=(-50.0, 0.0, 50.0), box_fractions=(0.25, 0.5, 0.75)):
+        self.model = model
+        start, end, thick, finger = [], [], [], []
+        last = []
+        k = 1
+        for fi, f in enumerate(model.spec.fingers):
+            links = [j for j in f.joints if j.link is not None]
+            for li, jt in enumerate(links):
+                start.append(k)
+                end.append(k + 1)
+                thick.append(jt.link.thickness)
+                finger.append(fi)
+                last.append(li == len(links) - 1)
+                k += 1
+            k += 1
+        self.start, self.end = torch.tensor(start), torch.tensor(end)
+        self.half_thick = 0.5 * torch.tensor(thick, dtype=torch.float64)
+        self.is_last = torch.tensor(last)
+        fr = torch.tensor(side_fractions, dtype=torch.float64)
+        S = len(start)
+        # side samples: (capsule, fraction, side ±1)
+        cs, ff, sd = torch.meshgrid(torch.arange(S), torch.arange(len(fr)), torch.tensor([-1, 1]),
+                                    indexing="ij")
+        self.side_capsule, self.side_f, self.side_sign = cs.reshape(-1), fr[ff.reshape(-1)], \
+            sd.reshape(-1).to(torch.float64)
+        caps = torch.nonzero(self.is_last)[:, 0]
+        ang = torch.tensor(cap_angles_deg, dtype=torch.float64) * (math.pi / 180)
+        cc, aa = torch.meshgrid(caps, torch.arange(len(ang)), indexing="ij")
+        self.cap_capsule, self.cap_angle = cc.reshape(-1), ang[aa.reshape(-1)]
+        # palm box edges: corners (±½ rw, {0, rh}, ±½ rd); an edge varies one coordinate
+        corners = torch.tensor([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (0.0, 1.0)
+                                for sz in (-0.5, 0.5)], dtype=torch.float64)  # (8, 3)
+        coef = []
+        bf = torch.tensor(box_fractions, dtype=torch.float64)
+        for i in range(8):
+            for j in range(i + 1, 8):
+                diff = (corners[i] != corners[j]).sum()
+                if diff == 1:
+                    for f in bf:
+                        coef.append(corners[i] + f * (corners[j] - corners[i]))
+        self.box_coef = torch.stack(coef)  # (Q, 3) multiples of (rw, rh, rd)
+        self.K = len(self.side_capsule) + len(self.cap_capsule) + len(self.box_coef)
+
+    # ------------------------------------------------------------------------------------
+    def points_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n)."""
+        model = self.model
+        L = model.layout
+        cam = model.camera
+        dt, dev = x.dtype, x.device
+        B, n = x.shape
+        t, q = x[:, L.t], x[:, L.q]
+        pk_, dpk = model.kinematics.points_and_jacobian(x)
+        u, du = cam.project_jacobian(t, q, pk_, dpk, L.t, L.q)  # (B, P, 2), (B, P, 2, n)
+        st, en = self.start.to(dev), self.end.to(dev)
+        a, b = u[:, st], u[:, en]  # (B, S, 2)
+        da, db = du[:, st], du[:, en]  # (B, S, 2, n)
+        d = b - a
+        ell = d.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+        dh = d / ell  # (B, S, 2)
+        nh = _rot90(dh)
+        proj = torch.eye(2, dtype=dt, device=dev) - dh[..., :, None] * dh[..., None, :]
+        ddh = (proj @ (db - da)) / ell[..., None]  # (B, S, 2, n)
+        dnh = torch.stack([-ddh[..., 1, :], ddh[..., 0, :]], -2)
+        # radius: thickness/2 times the image scale (|q|², or fixed for orthographic)
+        ht = self.half_thick.to(dt).to(dev)
+        if cam.kind == "orthographic":
+            r = ht * cam.scale
+            dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
+            r = r.expand(B, -1)
+        else:
+            s = (q * q).sum(-1, keepdim=True)
+            r = ht * s  # (B, S)
+            dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
+            dr[..., L.q] = ht[None, :, None] * 2 * q[:, None, :]
+        # sides
+        c, f, sg = self.side_capsule.to(dev), self.side_f.to(dt).to(dev), \
+            self.side_sign.to(dt).to(dev)
+        p_side = (1 - f)[:, None] * a[:, c] + f[:, None] * b[:, c] \
+            + (sg[:, None] * r[:, c, None]) * nh[:, c]
+        j_side = (1 - f)[:, None, None] * da[:, c] + f[:, None, None] * db[:, c] \
+            + sg[:, None, None] * (nh[:, c, :, None] * dr[:, c, None, :]
+                                   + r[:, c, None, None] * dnh[:, c])
+        # tip caps
+        cc, an = self.cap_capsule.to(dev), self.cap_angle.to(dt).to(dev)
+        ca, sa = an.cos()[:, None], an.sin()[:, None]
+        dirc = ca * dh[:, cc] + sa * nh[:, cc]  # (B, Kc, 2)
+        p_cap = b[:, cc] + r[:, cc, None] * dirc
+        ddir = ca[..., None] * ddh[:, cc] + sa[..., None] * dnh[:, cc]
+        j_cap = db[:, cc] + dirc[..., None] * dr[:, cc, None, :] + r[:, cc, None, None] * ddir
+        # palm box edge points: (α rw, β rh, γ rd) in the palm frame
+        coef = self.box_coef.to(dt).to(dev)  # (Q, 3)
+        dims = x[:, L.palm]  # (B, 3)
+        pb = coef[None] * dims[:, None]  # (B, Q, 3)
+        dpb = torch.zeros(B, len(coef), 3, n, dtype=dt, device=dev)
+        pal = torch.arange(L.palm.start, L.palm.stop, device=dev)
+        dpb[:, :, torch.arange(3), pal] = coef[None].expand(B, -1, -1)
+        p_box, j_box = cam.project_jacobian(t, q, pb, dpb, L.t, L.q)
+        p = torch.cat([p_side, p_cap, p_box], 1)
+        J = torch.cat([j_side, j_cap, j_box], 1)
+        vis = self._visible(p, a, b, r, x)
+        return p, J, vis
+
+    def _visible(self, p: Tensor, a: Tensor, b: Tensor, r: Tensor, x: Tensor) -> Tensor:
+        """(B, K) bool: the sample lies on the outline of the union of all parts."""
+        model = self.model
+        L = model.layout
+        with torch.no_grad():
+            B, K, _ = p.shape
+            S = a.shape[1]
+            # capsule distances of every sample: (B, K, S)
+            d = b - a
+            dd = (d * d).sum(-1).clamp(min=1e-12)
+            w = p[:, :, None] - a[:, None]
+            h = ((w * d[:, None]).sum(-1) / dd[:, None]).clamp(0, 1)
+            dist = (w - h[..., None] * d[:, None]).norm(dim=-1) - r[:, None]
+            own = torch.full((K,), -1, dtype=torch.long, device=p.device)
+            ns, nc = len(self.side_capsule), len(self.cap_capsule)
+            own[:ns] = self.side_capsule.to(p.device)
+            own[ns:ns + nc] = self.cap_capsule.to(p.device)
+            is_own = own[:, None] == torch.arange(S, device=p.device)[None]
+            dist = torch.where(is_own[None], torch.inf, dist)
+            in_caps = (dist < -0.5).any(-1)
+            # the palm zonotope
+            q = x[:, L.q]
+            rw, rh, rd = x[:, L.palm].unbind(-1)
+            z = torch.zeros_like(rw)
+            box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
+                               torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)
+            bc = model.camera.to_camera(q, box)[..., :2]
+            centre, gen = bc[:, 0] + x[:, L.t], bc[:, 1:]  # (B, 2), (B, 3, 2)
+            g2 = (gen * gen).sum(-1)
+            small = g2 <= 1e-8 * g2.sum(-1, keepdim=True)
+            g = torch.where(small[..., None], gen.roll(-1, dims=1), gen)
+            nrm = _rot90(g)
+            nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+            half = 0.5 * (nrm @ gen.mT).abs().sum(-1)  # (B, 3)
+            slab = ((p - centre[:, None]) @ nrm.mT).abs() - half[:, None]  # (B, K, 3)
+            palm_sdf = slab.amax(-1)  # (B, K)
+            is_box = torch.zeros(K, dtype=torch.bool, device=p.device)
+            is_box[ns + nc:] = True
+            in_palm = palm_sdf < -0.5
+            on_hull = palm_sdf > -0.5
+            return torch.where(is_box[None], on_hull & ~in_caps, ~in_palm & ~in_caps)
