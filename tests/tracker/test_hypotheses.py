@@ -179,13 +179,14 @@ def test_merge_absorbs_duplicates_and_prunes_light_ones(model, scenario):
     # slot 1 is an exact duplicate of slot 0
     hs.mean[:, 2, model.layout.index("theta11")] += 1.0  # far (1 rad, σ 10°)
     hs.log_weight[:, :3] = torch.log(torch.tensor([0.5, 0.3, 0.2], dtype=F64))
-    out = mh.merge(hs)
+    out, merged, pruned = mh.merge(hs)
+    assert (merged == 1).all() and (pruned == 0).all()
     assert out.active[:, 0].all() and not out.active[:, 1].any() and out.active[:, 2].all()
     torch.testing.assert_close(out.log_weight[:, 0].exp(), torch.full((6,), 0.8, dtype=F64))
     torch.testing.assert_close(out.log_weight[:, 2].exp(), torch.full((6,), 0.2, dtype=F64))
     hs.log_weight[:, :3] = torch.log(torch.tensor([0.5, 0.5 - 1e-6, 1e-6], dtype=F64))
-    out = mh.merge(hs)
-    assert not out.active[:, 2].any()  # 2e-6 of the best: below prune_weight
+    out, merged, pruned = mh.merge(hs)
+    assert not out.active[:, 2].any() and (pruned == 1).all()  # 2e-6 of the best
 
 
 def test_capacity_is_never_exceeded(model, scenario):

@@ -97,6 +97,7 @@ def run_ambiguity_experiment(exp: AmbiguityExperiment = AmbiguityExperiment(),
                                         "single": float(e_single.median())},
         "seeds_with_a_branch": int(spawned_any.sum()),
         "seeds_with_a_rejection": int(rejected_any.sum()),
+        "seeds_with_a_pruned_branch": int((multi.pruned.sum(1) > 0).sum()),
         "mean_live_hypotheses_last_frame": float(multi.n_live[:, -1].double().mean()),
         "runtime_s": {"single": t1 - t0, "multi": t2 - t1},
         "settings": {"frames": exp.frames, "success_deg": exp.success_deg,
@@ -152,14 +153,16 @@ def ambiguity_figure(result: dict, path, seed: int | None = None) -> int:
     ax.set_ylim(min(-20, float(hm[live].min()) - 5), 95)
     ax.legend(fontsize=7, loc="upper left")
     ax.set_title(f"Mirror-depth ambiguity, seed {seed}: branches spawn at the turning point, "
-                 f"the wrong one is rejected", fontsize=9)
+                 f"the wrong one dies out (rejected or pruned)", fontsize=9)
     ax2.step(t, multi.n_live[seed], where="mid", color="tab:blue", label="live hypotheses")
-    for k, (key, c, mk) in enumerate((("spawned", "tab:green", "^"),
-                                      ("rejected", "tab:red", "x"))):
+    for k, (key, c, mk, what) in enumerate((
+            ("spawned", "tab:green", "^", "a branch spawned"),
+            ("rejected", "tab:red", "x", "a hypothesis rejected by a constraint"),
+            ("pruned", "tab:orange", "v", "a hypothesis pruned (weight)"))):
         ev = getattr(multi, key)[seed] > 0
-        ax2.scatter(t[ev], torch.full((int(ev.sum()),), -0.5 - 0.7 * k), marker=mk, color=c,
-                    label=f"frames with a branch {key}")
-    ax2.set_ylim(-2, _capacity(multi) + 0.5)
+        ax2.scatter(t[ev], torch.full((int(ev.sum()),), -0.5 - 0.6 * k), marker=mk, color=c,
+                    label=f"frames with {what}")
+    ax2.set_ylim(-2.2, _capacity(multi) + 0.5)
     ax2.set_xlabel("frame")
     ax2.legend(fontsize=7, loc="upper right")
     fig.tight_layout()

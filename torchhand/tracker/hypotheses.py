@@ -88,6 +88,7 @@ class MultiTrack:
     n_live: Tensor  # (B, T) int
     spawned: Tensor  # (B, T) int, branches created in that frame
     rejected: Tensor  # (B, T) int, hypotheses dropped by a constraint in that frame
+    pruned: Tensor  # (B, T) int, hypotheses dropped for a weight far below the best's
     hyp_mean: Tensor | None = None  # (B, T, H, n)
     hyp_std: Tensor | None = None  # (B, T, H, n)
     hyp_weight: Tensor | None = None  # (B, T, H), 0 where inactive
@@ -223,8 +224,9 @@ class MultiHypothesisEKF:
         return HypothesisSet(hs.mean, hs.cov, active, torch.where(active, hs.log_weight,
                                                                    -math.inf)), bad.sum(1)
 
-    def merge(self, hs: HypothesisSet) -> HypothesisSet:
-        """Absorb near-duplicates into more probable ones, prune light ones, renormalise."""
+    def merge(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor, Tensor]:
+        """Absorb near-duplicates into more probable ones, prune light ones, renormalise;
+        returns the set and (B,) counts merged and pruned."""
         B, H, n = hs.mean.shape
         cfg = self.config
         lw = hs.log_weight
@@ -247,12 +249,14 @@ class MultiHypothesisEKF:
             active = hs.active & ~gone
         else:
             active = hs.active
+        merged = (hs.active & ~active).sum(1)
         lw = torch.where(active, lw, -math.inf)
         top = lw.amax(1, keepdim=True)
-        active = active & (lw - top >= math.log(cfg.prune_weight))
+        light = active & (lw - top < math.log(cfg.prune_weight))
+        active = active & ~light
         lw = torch.where(active, lw, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
-        return HypothesisSet(hs.mean, hs.cov, active, lw)
+        return HypothesisSet(hs.mean, hs.cov, active, lw), merged, light.sum(1)
 
     # --------------------------------------------------------------------------------- frame
     def predict(self, hs: HypothesisSet) -> HypothesisSet:
@@ -275,8 +279,8 @@ class MultiHypothesisEKF:
                 linearises h (e.g. a coarse match), or None (the prediction, as for the rest).
 
         Returns:
-            ``(set, info)``: info holds (B,) ``spawned``, ``rejected`` counts and (B, H)
-            ``log_likelihood``.
+            ``(set, info)``: info holds (B,) counts ``spawned``, ``rejected`` (by a
+            constraint), ``merged`` and ``pruned`` (by weight) and (B, H) ``log_likelihood``.
         """
         B, H, n = hs.mean.shape
         hs, spawned = self.spawn(hs)
@@ -292,8 +296,9 @@ class MultiHypothesisEKF:
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
         hs, rejected = self.reject(hs)
-        hs = self.merge(hs)
-        return hs, {"spawned": spawned, "rejected": rejected, "log_likelihood": ll}
+        hs, merged, pruned = self.merge(hs)
+        return hs, {"spawned": spawned, "rejected": rejected, "merged": merged,
+                    "pruned": pruned, "log_likelihood": ll}
 
     def step(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None, predict: bool = True,
              noise_var: Tensor | None = None) -> tuple[HypothesisSet, dict[str, Tensor]]:
@@ -325,8 +330,8 @@ class MultiHypothesisEKF:
                         dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
         y = y.to(mean0.dtype)
         hs = HypothesisSet.from_belief(mean0, cov0, self.capacity)
-        out: dict[str, list] = {k: [] for k in ("mean", "cov", "ll", "live", "sp", "rej", "hm",
-                                                "hsd", "hw")}
+        out: dict[str, list] = {k: [] for k in ("mean", "cov", "ll", "live", "sp", "rej", "pr",
+                                                "hm", "hsd", "hw")}
         for t in range(dims["T"]):
             hs, info = self.step(hs, y[:, t], None if visible is None else visible[:, t],
                                  predict=t > 0)
@@ -339,10 +344,11 @@ class MultiHypothesisEKF:
             out["live"].append(hs.n_live)
             out["sp"].append(info["spawned"])
             out["rej"].append(info["rejected"])
+            out["pr"].append(info["pruned"])
             if keep_hypotheses:
                 out["hm"].append(hs.mean)
                 out["hsd"].append(hs.cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
                 out["hw"].append(torch.exp(hs.log_weight))
         st = lambda k: torch.stack(out[k], 1) if out[k] else None  # noqa: E731
         return MultiTrack(st("mean"), st("cov"), st("ll"), st("live"), st("sp"), st("rej"),
-                          st("hm"), st("hsd"), st("hw"))
+                          st("pr"), st("hm"), st("hsd"), st("hw"))
