@@ -200,7 +200,6 @@ class SilhouetteTracker:
             x_lin = torch.where(best[..., None], start[:, None].to(hs.mean), hs.mean)
             x_lin = x_lin.reshape(B * H, n)
         K = self.outline.K
-        rows = None
         info = None
         cov = prior_cov
         for it in range(cfg.contour_iterations):
@@ -208,9 +207,9 @@ class SilhouetteTracker:
             d, g, ok = sd.sample(p.reshape(B, H * K, 2))
             d, g, ok = d.reshape(B * H, K), g.reshape(B * H, K, 2), ok.reshape(B * H, K)
             Hm = (g[..., None] * J).sum(-2)  # (BH, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x
-            if rows is None:  # which samples count is decided at the prediction
-                rows = vis & ok & (d.abs() < cfg.contour_saturation)
-                var = cfg.contour_std ** 2 * (1 + (d / (3 * cfg.contour_std)) ** 2)
+            # which samples count, and how much, follows the current linearisation point
+            rows = vis & ok & (d.abs() < cfg.contour_saturation)
+            var = cfg.contour_std ** 2 * (1 + (d / (3 * cfg.contour_std)) ** 2)
             y_hat = d + (Hm @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
                                             Hm, var, rows)
@@ -303,7 +302,7 @@ class SilhouetteTracker:
             start = res.x[:, 0] if cfg.start_at_coarse else None
             hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)
             if cfg.contour_std > 0:
-                hs = self._contour_update(hs, SignedDistance(feats.masks, dtype), start)
+                hs = self._contour_update(hs, SignedDistance(masks[:, t], dtype), start)
             if cfg.coarse_angle_std_deg > 0:
                 hs = self._coarse_measurement(hs, res.x[:, 0])
             t3 = time.perf_counter()

@@ -20,12 +20,19 @@ class SignedDistance:
     """Signed distance maps of B masks and their gradients.
 
     Args:
-        masks: (B, H, W) bool masks (e.g. the feature extractor's cleaned ones).
+        masks: (B, H, W) masks, the observed silhouettes as they are: holes and gaps between
+            fingers are boundary too (a hole-filled mask would hide the inner sides of two
+            fingers that touch at their tips).
         dtype: float dtype of the maps.
+        smooth_sigma: a Gaussian of this std (px) is applied before thresholding at 0.5, so
+            ±1 px raggedness does not bend the distance field (0: none).
     """
 
-    def __init__(self, masks: Tensor, dtype=torch.float32):
-        m = torch.as_tensor(masks).cpu().numpy().astype(bool)
+    def __init__(self, masks: Tensor, dtype=torch.float32, smooth_sigma: float = 1.0):
+        m = torch.as_tensor(masks).cpu().numpy() != 0
+        if smooth_sigma > 0 and m.ndim == 3:
+            m = np.stack([cv2.GaussianBlur(mi.astype(np.float32), (0, 0), smooth_sigma) > 0.5
+                          for mi in m]) if len(m) else m
         if m.ndim != 3:
             raise ValueError(f"masks: expected (B, H, W), got shape {m.shape}")
         B, H, W = m.shape
