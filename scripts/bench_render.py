@@ -8,14 +8,20 @@ around one true pose: wrist ±3 px, joint angles ±0.1 rad, a little rotation an
 against one ragged OpenCV-rendered mask of the true pose:
 
 * ``torchhand``: ``energy_of_primitives`` (tiled soft raster fused with the IoU + truncated
-  distance-transform score) from the candidates' projected primitives, float32, eager.
+  distance-transform score) from the candidates' projected primitives, float32, eager, under
+  ``torch.no_grad()``, i.e. the default no-grad fast path of ``torchhand.render.fast``.
+* ``torchhand_compiled``: the same with ``compiled=True`` (the fused ``torch.compile`` kernel,
+  opt-in); its one-off compile time (first call minus a steady call) is reported separately as
+  ``compile_s_{res}`` and is not in the rate. ``--no-compile`` skips it.
+* ``torchhand_general``: the general (autograd-capable) path on the same input, for reference.
 * ``torchhand_from_states``: ``silhouette_scores`` from the states, i.e. with the forward
-  kinematics (pytorch-kinematics) and projection included.
+  kinematics (pytorch-kinematics) and projection included (default fast path).
 * ``opencv``: the peer, one image at a time: ``cv2.fillConvexPoly`` of the same primitives
   (6 stadium polygons and the palm's ``cv2.convexHull``, 8-bit sub-pixel coordinates prepared
   beforehand, as the torchhand row gets its primitives) and IoU against the mask in NumPy.
 
-``render_ratio_vs_opencv_{64,128}`` = torchhand / opencv (both from primitives). Every figure
+``render_ratio_vs_opencv_{64,128}`` = torchhand / opencv (both from primitives, default path);
+``render_ratio_vs_opencv_compiled_{64,128}`` the same for the compiled kernel. Every figure
 is a median of repeats measured in this run (the machine is shared and 2 OpenMP threads
 sometimes stall, so medians, not means). Rows are images/s. Each measurement is a function
 returning its row; ``rows`` and the top-level keys are merged into an existing ``--json`` file,
@@ -40,6 +46,8 @@ import torch
 from torchhand.experiments.paper import USERS
 from torchhand.model.hand import load_model
 from torchhand.render import prepare_target, silhouette_scores
+from torchhand.render.fast import fast_chunk
+from torchhand.render.primitives import Primitives
 from torchhand.render.score import energy_of_primitives
 from torchhand.render.soft import auto_chunk, grid_primitives
 from torchhand.synth import Motion, synthesize_motion
@@ -77,15 +85,34 @@ def scene(model, n: int, seed: int):
     return x0.float(), x.float()
 
 
-def measure_torchhand(model, x, target_mask: np.ndarray, res: int, repeats: int) -> dict:
+def measure_torchhand(model, x, target_mask: np.ndarray, res: int, repeats: int,
+                      compiled: bool) -> dict:
     scale = res / IMAGE
     target = prepare_target(torch.from_numpy(target_mask)[None])
     pr = grid_primitives(model, x, scale, None)
-    chunk = auto_chunk(model, target.grid)
+    prg = Primitives(*(t.detach().clone().requires_grad_(True)
+                       for t in (pr.a, pr.b, pr.radius, pr.centre, pr.gen)), pr.finger)
+    out = {"chunk": fast_chunk(target.grid)}
     with torch.no_grad():
-        t = time_call(lambda: energy_of_primitives(pr, 1, target, chunk=chunk), repeats)
-        t_full = time_call(lambda: silhouette_scores(model, x, target, scale=scale), repeats)
-    return {"torchhand": N / t, "torchhand_from_states": N / t_full, "chunk": chunk}
+        out["torchhand"] = N / time_call(lambda: energy_of_primitives(pr, 1, target), repeats)
+        out["torchhand_from_states"] = N / time_call(
+            lambda: silhouette_scores(model, x, target, scale=scale), repeats)
+    # the general path (autograd recorded, as in refinement) for reference: fewer repeats
+    chunk = auto_chunk(model, target.grid)
+    out["torchhand_general"] = N / time_call(
+        lambda: energy_of_primitives(prg, 1, target, chunk=chunk), max(1, repeats // 2))
+    with torch.no_grad():
+        fk = time_call(lambda: grid_primitives(model, x, scale, None), repeats)
+    out["fk_projection_ms"] = 1e3 * fk
+    if compiled:
+        with torch.no_grad():
+            t0 = time.perf_counter()
+            energy_of_primitives(pr, 1, target, compiled=True)  # compiles (or loads the cache)
+            first = time.perf_counter() - t0
+            t = time_call(lambda: energy_of_primitives(pr, 1, target, compiled=True), repeats)
+        out["torchhand_compiled"] = N / t
+        out["compile_s"] = max(first - t, 0.0)
+    return out
 
 
 def measure_opencv(model, x, target_mask: np.ndarray, res: int, repeats: int) -> dict:
@@ -113,6 +140,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", type=Path, help="write (merge) results into this file")
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-compile", action="store_true",
+                    help="skip the opt-in torch.compile kernel (compiling takes seconds)")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     repeats = 3 if a.quick else 7
@@ -122,16 +151,26 @@ def main(argv=None) -> dict:
     for res in RESOLUTIONS:
         mask = render_masks(model, x0[:, None].double(), res, res, seed=SEED,
                             scale=res / IMAGE)[0, 0]
-        r = {**measure_torchhand(model, x, mask, res, repeats),
+        r = {**measure_torchhand(model, x, mask, res, repeats, not a.no_compile),
              **measure_opencv(model, x, mask, res, repeats)}
         rows[f"render_score_torchhand_{res}"] = r["torchhand"]
         rows[f"render_score_torchhand_from_states_{res}"] = r["torchhand_from_states"]
+        rows[f"render_score_torchhand_general_{res}"] = r["torchhand_general"]
         rows[f"render_score_opencv_{res}"] = r["opencv"]
         res_out[f"render_ratio_vs_opencv_{res}"] = r["torchhand"] / r["opencv"]
-        print(f"{res}x{res}: torchhand {r['torchhand']:.0f}/s (from states "
-              f"{r['torchhand_from_states']:.0f}/s, chunk {r['chunk']}), opencv "
-              f"{r['opencv']:.0f}/s, ratio {res_out[f'render_ratio_vs_opencv_{res}']:.2f}",
-              flush=True)
+        res_out[f"fk_projection_ms_{res}"] = r["fk_projection_ms"]
+        line = (f"{res}x{res}: torchhand {r['torchhand']:.0f}/s (from states "
+                f"{r['torchhand_from_states']:.0f}/s, FK+projection {r['fk_projection_ms']:.0f} "
+                f"ms, general path {r['torchhand_general']:.0f}/s, chunk {r['chunk']}), opencv "
+                f"{r['opencv']:.0f}/s, ratio {res_out[f'render_ratio_vs_opencv_{res}']:.2f}")
+        if "torchhand_compiled" in r:
+            rows[f"render_score_torchhand_compiled_{res}"] = r["torchhand_compiled"]
+            res_out[f"render_ratio_vs_opencv_compiled_{res}"] = r["torchhand_compiled"] / r["opencv"]
+            res_out[f"compile_s_{res}"] = r["compile_s"]
+            line += (f"; compiled {r['torchhand_compiled']:.0f}/s, ratio "
+                     f"{res_out[f'render_ratio_vs_opencv_compiled_{res}']:.2f} "
+                     f"(compile {r['compile_s']:.1f} s)")
+        print(line, flush=True)
     result = {**res_out, "rows": rows, "units": "images/s (candidates rendered and scored)",
               "config": {"model": MODEL, "candidates": N, "image_px": IMAGE,
                          "threads": a.threads, "repeats": repeats, "statistic": "median",

@@ -26,6 +26,7 @@ from torch import Tensor
 
 from ..core import check_shape
 from ..model.hand import HandModel
+from .fast import fast_chunk, fast_energy_sums, needs_grad
 from .primitives import Primitives
 from .soft import (
     CUT,
@@ -119,7 +120,7 @@ def _as_target(target: Tensor | Target, B: int, truncation: float, like: Tensor)
 def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
                       sharpness: float = 2.0, truncation: float = 3.0, dist_weight: float = 1.0,
                       scale: float = 1.0, origin: Tensor | None = None,
-                      chunk: int | None = None) -> Tensor:
+                      chunk: int | None = None, compiled: bool = False) -> Tensor:
     """The energy ``E`` (module docstring) of B × N candidates: x (B, N, n) -> (B, N).
 
     Args:
@@ -130,21 +131,33 @@ def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
         dist_weight: w, of the distance terms.
         scale, origin: the grid (as :func:`~torchhand.render.soft.soft_silhouettes`).
         chunk: hands per chunk (None: automatic). Results do not depend on it.
+        compiled: without autograd, score with the fused ``torch.compile`` kernel (compiled on
+            first use, seconds; see :func:`~torchhand.render.fast.compiled_kernel`).
 
-    Differentiable w.r.t. ``x``; run under ``torch.no_grad()`` for ranking.
+    Differentiable w.r.t. ``x``; run under ``torch.no_grad()`` for ranking (then the fast path
+    of :mod:`torchhand.render.fast` is taken, same numbers up to round-off).
     """
     B, _ = check_states(model, x)
     target = _as_target(target, B, truncation, x)
     pr = grid_primitives(model, x, scale, origin)
+    if chunk is None and needs_grad(pr):
+        chunk = auto_chunk(model, target.grid)
     return energy_of_primitives(pr, B, target, sharpness=sharpness, dist_weight=dist_weight,
-                                chunk=auto_chunk(model, target.grid) if chunk is None else chunk)
+                                chunk=chunk, compiled=compiled)
 
 
 def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: float = 2.0,
-                         dist_weight: float = 1.0, chunk: int = 128) -> Tensor:
-    """:func:`silhouette_energy` of primitives already in grid pixels: B·N hands -> (B, N)."""
+                         dist_weight: float = 1.0, chunk: int | None = None,
+                         compiled: bool = False) -> Tensor:
+    """:func:`silhouette_energy` of primitives already in grid pixels: B·N hands -> (B, N).
+
+    Without autograd (``torch.no_grad()`` or primitives that need no gradient) this takes the
+    fast path of :mod:`torchhand.render.fast` (``compiled``: its fused torch.compile kernel).
+    ``chunk``: hands per chunk, None for automatic (:func:`~torchhand.render.fast.fast_chunk`
+    without autograd, 128 with).
+    """
     k = check_positive("sharpness", sharpness)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk <= 0:
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk <= 0):
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
     if pr.M % B:
         raise ValueError(f"primitives: expected B · N hands for B = {B}, got {pr.M}")
@@ -153,6 +166,14 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
     seq = torch.arange(B, device=pr.a.device).repeat_interleave(N)  # (B N,) sequence of a hand
     cutoff = max(tau, CUT / k)
     sums = []
+    if not needs_grad(pr):
+        chunk = fast_chunk(grid, compiled) if chunk is None else chunk
+        with torch.no_grad():
+            for s in range(0, B * N, chunk):
+                sums.append(fast_energy_sums(pr.select(slice(s, s + chunk)), seq[s:s + chunk],
+                                             target, k, cutoff, compiled=compiled))
+        return _energy(sums, B, N, target, dist_weight, pr)
+    chunk = 128 if chunk is None else chunk
     for s in range(0, B * N, chunk):
         part = pr.select(slice(s, s + chunk))
         hand, tile, sdf = tiled_sdf(part, grid, cutoff)
@@ -165,6 +186,13 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
                                 torch.linalg.vecdot(t, sdf.clamp(0, tau)) * (1.0 / tau),
                                 target.count[b, tile]], -1)  # (K, 5)
         sums.append(pr.a.new_zeros(part.M, 5).index_add(0, hand, per_pair))
+    return _energy(sums, B, N, target, dist_weight, pr)
+
+
+def _energy(sums: list[Tensor], B: int, N: int, target: Target, dist_weight: float,
+            pr: Primitives) -> Tensor:
+    if not sums:
+        return pr.a.new_zeros(B, N)
     I, Msum, out, miss_in, covered = torch.cat(sums).view(B, N, 5).unbind(-1)
     T = target.total[:, None]  # (B, 1)
     miss = miss_in + (T - covered)  # target pixels in tiles no part reaches: sdf >= τ

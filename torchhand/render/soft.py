@@ -216,8 +216,21 @@ def tiled_sdf(pr: Primitives, grid: Grid, cutoff: float) -> tuple[Tensor, Tensor
 
     Returns:
         ``(hand (K,), tile (K,), sdf (K, TILE²))`` long, long, float: the K (hand, tile) pairs
-        that some part reaches, and the clamped signed distance on their pixels.
+        that some part reaches (in no particular order), and the clamped signed distance on
+        their pixels.
+
+    Without autograd this is :func:`~torchhand.render.fast.fast_tiled_sdf`.
     """
+    from .fast import fast_tiled_sdf, needs_grad  # fast builds on this module
+
+    if not needs_grad(pr):
+        return fast_tiled_sdf(pr, grid, cutoff)
+    return general_tiled_sdf(pr, grid, cutoff)
+
+
+def general_tiled_sdf(pr: Primitives, grid: Grid, cutoff: float) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`tiled_sdf` through autograd: a flat (hand, tile, part) list, merged by
+    ``index_reduce``."""
     M, n_t = pr.M, grid.n_tiles
     Fc, length = _capsule_frames(pr)
     Fp, half = _palm_frames(pr.centre, pr.gen)

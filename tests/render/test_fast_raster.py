@@ -1,0 +1,107 @@
+"""The no-grad fast path (torchhand.render.fast) against the general autograd path."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+from tests._helpers.tolerances import TOL
+from torchhand.experiments.paper import USERS
+from torchhand.model.hand import load_model
+from torchhand.render import prepare_target
+from torchhand.render.fast import fast_tiled_sdf
+from torchhand.render.primitives import Primitives
+from torchhand.render.score import energy_of_primitives
+from torchhand.render.soft import dense_sdf, general_tiled_sdf, grid_for, grid_primitives
+from torchhand.synth import synthesize_motion
+from torchhand.synth.silhouettes import render_masks
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """five_finger, 2 sequences × 6 candidates around a synthetic pose, masks at 0.5 scale on a
+    grid that is not a whole number of tiles."""
+    m = load_model("five_finger")
+    x = synthesize_motion(m, m.rough_shape(), 36, torch.Generator().manual_seed(3))[:, ::6]
+    x = x.expand(2, -1, -1).clone()
+    x[1, :, 0] += 29.0
+    target = torch.from_numpy(render_masks(m, x[:, :1], 100, 150, seed=1, scale=0.5)[:, 0])
+    return m, x, target
+
+
+def _with_grad(pr: Primitives) -> Primitives:
+    return Primitives(*(t.detach().clone().requires_grad_(True) for t in
+                        (pr.a, pr.b, pr.radius, pr.centre, pr.gen)), pr.finger)
+
+
+def _dense(hand, tile, sdf, M, n_t, fill):
+    out = sdf.new_full((M * n_t, sdf.shape[-1]), fill)
+    out[hand * n_t + tile] = sdf.detach()
+    return out
+
+
+@pytest.mark.parametrize("cutoff", [1.5, 3.0, 7.0])
+def test_fast_tiled_sdf_equals_general(scene, cutoff):
+    m, x, _ = scene
+    pr = grid_primitives(m, x, 0.5, None)
+    grid = grid_for(100, 150, F64, x.device)
+    h, t, s = fast_tiled_sdf(pr, grid, cutoff)
+    hg, tg, sg = general_tiled_sdf(_with_grad(pr), grid, cutoff)
+    assert sorted((h * grid.n_tiles + t).tolist()) == sorted((hg * grid.n_tiles + tg).tolist())
+    # the autograd path takes sqrt(d² + 1e-12) (a finite gradient on a capsule's axis): up to
+    # 1e-6 more on the axis itself, ~1e-12 / 2d elsewhere
+    torch.testing.assert_close(_dense(h, t, s, pr.M, grid.n_tiles, cutoff),
+                               _dense(hg, tg, sg, pr.M, grid.n_tiles, cutoff), rtol=0, atol=1e-6)
+    tiles = _dense(h, t, s, pr.M, grid.n_tiles, cutoff).view(pr.M, grid.n_tiles, -1)
+    want = dense_sdf(pr, 100, 150).clamp_max(cutoff)  # no autograd: no ε
+    torch.testing.assert_close(grid.from_tiles(tiles), want, **TOL[F64])
+
+
+@pytest.mark.parametrize(("sharpness", "truncation"), [(2.0, 3.0), (0.5, 3.0), (8.0, 2.0)])
+def test_fast_energy_equals_general_for_any_chunk(scene, sharpness, truncation):
+    m, x, target = scene
+    tgt = prepare_target(target, truncation, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    want = energy_of_primitives(_with_grad(pr), 2, tgt, sharpness=sharpness).detach()
+    for chunk in (None, 1, 5, 64):
+        with torch.no_grad():
+            got = energy_of_primitives(pr, 2, tgt, sharpness=sharpness, chunk=chunk)
+        torch.testing.assert_close(got, want, **TOL[F64])
+
+
+def test_fast_path_hands_off_the_grid_and_float32():
+    m = load_model("two_finger")
+    x = synthesize_motion(m, torch.tensor(USERS["r13_35"], dtype=F64), 20,
+                          torch.Generator().manual_seed(4))[:, ::5]  # (1, 4, n)
+    x = x.clone()
+    x[0, 1, 0] += 5000.0  # far right of the grid: no tile reached
+    x[0, 3, 1] -= 5000.0
+    target = torch.from_numpy(render_masks(m, x[:, :1], 64, 64, seed=2, scale=0.25)[:, 0])
+    for dtype, tol in ((F64, TOL[F64]), (torch.float32, {"rtol": 1e-4, "atol": 1e-5})):
+        tgt = prepare_target(target, 3.0, dtype)
+        pr = grid_primitives(m, x.to(dtype), 0.25, None)
+        want = energy_of_primitives(_with_grad(pr), 1, tgt).detach()
+        with torch.no_grad():
+            got = energy_of_primitives(pr, 1, tgt)
+        torch.testing.assert_close(got, want, **tol)
+        assert got[0, 1] == got[0, 3] == 1 + 1  # nothing drawn: IoU 0, every target px missed
+        far = Primitives(pr.a[1:2], pr.b[1:2], pr.radius[1:2], pr.centre[1:2], pr.gen[1:2],
+                         pr.finger)
+        h, t, s = fast_tiled_sdf(far, tgt.grid, 3.0)
+        assert h.numel() == t.numel() == s.shape[0] == 0
+
+
+@pytest.mark.skipif(not os.environ.get("TORCHHAND_TEST_COMPILE"),
+                    reason="torch.compile takes seconds; set TORCHHAND_TEST_COMPILE=1")
+def test_compiled_energy_equals_eager(scene):
+    m, x, target = scene
+    tgt = prepare_target(target, 3.0, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    with torch.no_grad():
+        want = energy_of_primitives(pr, 2, tgt)
+        got = energy_of_primitives(pr, 2, tgt, compiled=True)
+    torch.testing.assert_close(got, want, **TOL[F64])
