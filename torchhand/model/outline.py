@@ -38,10 +38,13 @@ class OutlineSamples:
         side_fractions: positions along each capsule where both sides are sampled.
         cap_angles_deg: angles from the axis of the tip cap samples.
         box_fractions: positions along each palm box edge.
+        other_finger_margin: px; a sample closer than this to another finger's capsule is not
+            used.
     """
 
     def __init__(self, model: HandModel, side_fractions=(0.2, 0.5, 0.8),
-                 cap_angles_deg=(-50.0, 0.0, 50.0), box_fractions=(0.25, 0.5, 0.75)):
+                 cap_angles_deg=(-50.0, 0.0, 50.0), box_fractions=(0.25, 0.5, 0.75),
+                 other_finger_margin: float = 3.0):
         self.model = model
         start, end, thick, finger = [], [], [], []
         last = []
@@ -57,6 +60,8 @@ class OutlineSamples:
                 k += 1
             k += 1
         self.start, self.end = torch.tensor(start), torch.tensor(end)
+        self.finger = torch.tensor(finger)
+        self.other_finger_margin = other_finger_margin
         self.half_thick = 0.5 * torch.tensor(thick, dtype=torch.float64)
         self.is_last = torch.tensor(last)
         fr = torch.tensor(side_fractions, dtype=torch.float64)
@@ -163,7 +168,13 @@ class OutlineSamples:
             own[ns:ns + nc] = self.cap_capsule.to(p.device)
             is_own = own[:, None] == torch.arange(S, device=p.device)[None]
             dist = torch.where(is_own[None], torch.inf, dist)
-            in_caps = (dist < -0.5).any(-1)
+            # a sample near another finger could belong to either: it is not used (when two
+            # fingers cross, their outlines would otherwise trade places)
+            fing = self.finger.to(p.device)
+            own_f = torch.where(own >= 0, fing[own.clamp(min=0)], -1)
+            other = own_f[:, None] != fing[None]  # (K, S)
+            margin = torch.where(other, self.other_finger_margin, -0.5)
+            in_caps = (dist < margin[None]).any(-1)
             # the palm zonotope
             q = x[:, L.q]
             rw, rh, rd = x[:, L.palm].unbind(-1)
