@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 
 import pytest
 import torch
@@ -95,8 +94,7 @@ def test_fast_path_hands_off_the_grid_and_float32():
         assert h.numel() == t.numel() == s.shape[0] == 0
 
 
-@pytest.mark.skipif(not os.environ.get("TORCHHAND_TEST_COMPILE"),
-                    reason="torch.compile takes seconds; set TORCHHAND_TEST_COMPILE=1")
+@pytest.mark.slow  # torch.compile takes ~20 s; `python -m pytest -m slow` runs it
 def test_compiled_energy_equals_eager(scene):
     m, x, target = scene
     tgt = prepare_target(target, 3.0, F64)
