@@ -139,3 +139,14 @@ def test_bad_config():
         FeatureConfig(palm_open_ratio=2.0)
     with pytest.raises(ValueError, match="smooth_sigma"):
         FeatureConfig(smooth_sigma=0.0)
+
+
+def test_threaded_extraction_equals_serial():
+    masks = np.stack([draw(two_finger()), draw(five_finger()), draw(five_finger(60)),
+                      np.zeros((H, W), np.uint8)] * 3)
+    a = extract_features(masks, FeatureConfig(workers=1))
+    b = extract_features(masks, FeatureConfig(workers=3))
+    for k, v in a.tensors().items():
+        assert torch.equal(torch.nan_to_num(v), torch.nan_to_num(b.tensors()[k])), k
+    with pytest.raises(ValueError, match="workers"):
+        FeatureConfig(workers=-1)

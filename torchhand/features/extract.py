@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -132,8 +134,14 @@ def extract_features(masks: object, config: FeatureConfig | None = None) -> Hand
     forearm = np.zeros(N, bool)
     cleaned = np.zeros((N, H, W), bool)
     contours = []
+    workers = cfg.workers or min(os.cpu_count() or 1, 8)
+    if workers > 1 and N >= 2 * workers:  # OpenCV releases the GIL: images in parallel
+        with ThreadPoolExecutor(workers) as pool:
+            per_image = list(pool.map(lambda mask: _one(mask, cfg), batch))
+    else:
+        per_image = [_one(mask, cfg) for mask in batch]
     for n in range(N):
-        clean, contour, f = _one(batch[n], cfg)
+        clean, contour, f = per_image[n]
         cleaned[n] = clean > 0
         contours.append(contour)
         if not f:

@@ -28,6 +28,8 @@ class FeatureConfig:
         peak_prominence: a second tip in one protrusion must rise this times the palm radius
             above the valley between them (splits fingers that touch near their bases).
         dtype: floating dtype of the result.
+        workers: threads that extract images in parallel (0: one per CPU, at most 8; 1: none).
+            Results do not depend on it.
     """
 
     max_protrusions: int = 8
@@ -38,8 +40,11 @@ class FeatureConfig:
     min_confidence: float = 0.3
     peak_prominence: float = 0.15
     dtype: torch.dtype = torch.float32
+    workers: int = 0
 
     def __post_init__(self):
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
+            raise ValueError(f"FeatureConfig.workers: expected an int >= 0, got {self.workers!r}.")
         if self.max_protrusions < 1 or self.centreline_points < 2:
             raise ValueError(f"FeatureConfig: need max_protrusions >= 1 and centreline_points "
                              f">= 2, got {self.max_protrusions} and {self.centreline_points}.")
