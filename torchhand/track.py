@@ -39,8 +39,9 @@ __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
 
 
 def _default_tracker() -> TrackerConfig:
-    return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0, accel_std_deg=2.5,
-                         init_quat_std=0.05, init_translation_std=4.0, reject_below=4.0)
+    return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0,
+                         accel_std_deg=2.5, init_quat_std=0.05, init_translation_std=4.0,
+                         reject_below=4.0)
 
 
 @dataclass(frozen=True)

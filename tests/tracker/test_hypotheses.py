@@ -246,3 +246,30 @@ def test_bad_inputs_are_named(model, scenario):
         mh.run(scenario.y[..., :-1], mean, cov)
     with pytest.raises(ValueError, match="hypotheses"):
         TrackerConfig(hypotheses=0)
+
+
+def test_swap_branch_exchanges_the_distal_joints_of_neighbouring_fingers(model):
+    """With swap_within_px > 0, fingers whose ends are close in the image get a branch with
+    their distal joints (and velocities) exchanged, covariance permuted alike."""
+    L = model.layout
+    x = _tilted_states(model, 3, seed=4)
+    x[:, L.index("theta10")] = 0.0
+    x[:, L.index("theta20")] = 0.0
+    x[:, L.index("theta12")], x[:, L.index("theta13")] = 0.2, 0.25
+    x[:, L.index("theta22")], x[:, L.index("theta23")] = 1.2, 1.25
+    mean, cov = _belief(model, x)
+    mean = x.clone()
+    cfg = replace(CFG, hypotheses=4, swap_within_px=1e4, ambiguity_below=0.0)  # swaps only
+    mh = MultiHypothesisEKF(model, cfg)
+    out, n_new = mh.spawn(HypothesisSet.from_belief(mean, cov, 4))
+    assert (n_new == 1).all()
+    a = [L.index(k) for k in ("theta12", "theta13", "dtheta12", "dtheta13")]
+    b = [L.index(k) for k in ("theta22", "theta23", "dtheta22", "dtheta23")]
+    perm = torch.arange(model.n)
+    perm[a], perm[b] = torch.tensor(b), torch.tensor(a)
+    j = out.active[0].nonzero()[1, 0]
+    torch.testing.assert_close(out.mean[:, j], mean[:, perm], rtol=0, atol=0)
+    torch.testing.assert_close(out.cov[:, j], cov[:, perm][:, :, perm], rtol=0, atol=0)
+    far = replace(cfg, swap_within_px=1e-3)
+    _, none = MultiHypothesisEKF(model, far).spawn(HypothesisSet.from_belief(mean, cov, 4))
+    assert (none == 0).all()

@@ -33,6 +33,7 @@ class MirrorAnalysis:
     ambiguity: Tensor  # (B, S) ‖∂(image of the link's end)/∂θ‖ / |link|: eq. 28, in [0, 1]
     delta: Tensor  # (B, S) radians: θ_sym = θ + delta reproduces the link's projection
     valid: Tensor  # (B, S) bool: the root axis is far enough from the viewing direction
+    image_points: Tensor  # (B, P, 2) every model point in the image, at these states
 
 
 class MirrorParts:
@@ -89,7 +90,8 @@ class MirrorParts:
         phi = torch.atan2((w[..., :2] * b).sum(-1), (v_perp[..., :2] * b).sum(-1))
         delta = torch.atan2(torch.sin(2 * phi), torch.cos(2 * phi))
         valid = (a_xy >= self.min_axis_in_image) & (vn > 1e-9)
-        return MirrorAnalysis(ambiguity, delta, valid)
+        u = model.camera.to_camera(q, p)[..., :2] + x[:, model.layout.t].unsqueeze(1)
+        return MirrorAnalysis(ambiguity, delta, valid, u)
 
     def mirror(self, x: Tensor, part: int) -> Tensor:
         """States with part ``part``'s root joint mirrored (its velocity reversed): (B, n)."""

@@ -50,6 +50,10 @@ class TrackerConfig:
     ``c_k`` is below ``-reject_below`` (a violation of more than that many σ)."""
     merge_distance: float = 1.0
     """Hypotheses closer than this Mahalanobis distance are merged (the lighter is absorbed)."""
+    swap_within_px: float = 0.0
+    """Also branch on finger identity: two neighbouring fingers whose ends are closer than
+    this in the image (px) exchange their distal joints in a new hypothesis (0: off; a
+    silhouette cannot tell overlapping fingers apart, only their motion can)."""
     prune_weight: float = 1e-4
     """A hypothesis whose weight falls below this fraction of the best one's is dropped."""
     init_translation_std: float = 3.0

@@ -124,56 +124,124 @@ class MultiHypothesisEKF:
         return self.config.hypotheses
 
     # ------------------------------------------------------------------------------ spawning
-    def spawn(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor]:
-        """Mirror branches of the predicted hypotheses into the set; returns the new set and
-        (B,) the number spawned."""
+    def _swap_pairs(self) -> list[tuple[list[int], list[int]]]:
+        """Per pair of neighbouring fingers with as many joints: the state entries their
+        swap branch exchanges (joint angles after the first flexion, and their velocities)."""
+        L = self.model.layout
+        fingers = self.model.spec.fingers
+        out = []
+        for f, g in zip(fingers[:-1], fingers[1:], strict=True):
+            if len(f.joints) != len(g.joints) or len(f.joints) < 3:
+                continue
+            jf = [L.index(j.name) for j in f.joints[2:]]
+            jg = [L.index(j.name) for j in g.joints[2:]]
+            d = L.dtheta.start - L.theta.start
+            out.append((jf + [i + d for i in jf], jg + [i + d for i in jg]))
+        return out
+
+    def branches(self, mean: Tensor, cov: Tensor, active: Tensor) -> dict[str, Tensor]:
+        """Candidate branches of every hypothesis, ``x' = sign ⊙ x[perm] + offset``.
+
+        Mirrors (digest §5): one per finger link flagged by eq. 28, the root joint reflected
+        about the depth turning point and its velocity reversed. Swaps (``swap_within_px``
+        > 0): two neighbouring fingers whose ends lie that close in the image exchange their
+        distal joints — overlapping fingers are the silhouette's own correspondence
+        ambiguity.
+
+        Args:
+            mean: (M, n); cov: (M, n, n); active: (M,) bool.
+
+        Returns:
+            ``perm (M, S, n)`` long, ``sign``, ``offset`` (M, S, n), ``valid`` (M, S) bool.
+        """
         cfg, L = self.config, self.model.layout
-        B, H, n = hs.mean.shape
+        M, n = mean.shape
+        dev, dt = mean.device, mean.dtype
+        an = self.parts.analyse(mean)  # (M, S)
         S = self.parts.S
-        if S == 0:
-            return hs, torch.zeros(B, dtype=torch.long, device=hs.mean.device)
-        flat = hs.mean.reshape(B * H, n)
-        an = self.parts.analyse(flat)  # (BH, S)
-        th = self.parts.theta.to(flat.device) + L.theta.start  # (S,) state index of each root
+        th = self.parts.theta.to(dev) + L.theta.start  # (S,) state index of each root
         dth = th - L.theta.start + L.dtheta.start
-        cov = hs.cov.reshape(B * H, n, n)
+        ident = torch.arange(n, device=dev)
+        perm = ident.expand(M, S, n).clone()
+        sign = torch.ones(M, S, n, dtype=dt, device=dev)
+        offset = torch.zeros(M, S, n, dtype=dt, device=dev)
+        rows = torch.arange(S, device=dev)
+        sign[:, rows, th] = -1.0
+        sign[:, rows, dth] = -1.0
+        offset[:, rows, th] = 2 * mean[:, th] + an.delta
         # distance of the mirror from its parent in the (θ, θ̇) block: Δ = (δ, -2θ̇)
-        P_tt = cov[:, th, th]  # (BH, S)
-        P_td = cov[:, th, dth]
-        P_dd = cov[:, dth, dth]
-        d0, d1 = an.delta, -2 * flat[:, dth]
+        P_tt, P_td, P_dd = cov[:, th, th], cov[:, th, dth], cov[:, dth, dth]
+        d0, d1 = an.delta, -2 * mean[:, dth]
         det = (P_tt * P_dd - P_td**2).clamp(min=1e-30)
         maha2 = (P_dd * d0**2 - 2 * P_td * d0 * d1 + P_tt * d1**2) / det
-        cand = (hs.active.reshape(B * H, 1) & an.valid & (an.ambiguity < cfg.ambiguity_below)
-                & (maha2 > cfg.merge_distance**2))
-        # a mirror that already violates a constraint by far would be rejected at once
-        A, upper, lower = self.ekf.constraint_rows(flat)
-        proj = flat @ A.T  # (BH, K)
-        s = ((cov @ A.T) * A.T).sum(1).clamp(min=1e-30).sqrt()  # (BH, K), parent's σ along a_k
-        proj_m = proj.unsqueeze(1) + an.delta.unsqueeze(-1) * A[:, th].T.unsqueeze(0)  # (BH,S,K)
-        c_m = torch.minimum(upper - proj_m, proj_m - lower) / s.unsqueeze(1)
-        cand = cand & (c_m.amin(-1) >= -cfg.reject_below)
-        # pool = existing hypotheses ∪ candidate mirrors; keep the H most probable, existing
+        valid = an.valid & (an.ambiguity < cfg.ambiguity_below) & (maha2 > cfg.merge_distance**2)
+        pairs = self._swap_pairs() if cfg.swap_within_px > 0 else []
+        if pairs:
+            u = an.image_points  # (M, P, 2)
+            ends = self.parts._end.to(dev)
+            fing = torch.tensor([self.model.spec.fingers.index(f) for f in
+                                 self.model.spec.fingers for j in f.joints if j.link is not None],
+                                device=dev)
+            sw_perm, sw_valid = [], []
+            for fi, (ia, ib) in enumerate(pairs):
+                ia_t, ib_t = torch.tensor(ia, device=dev), torch.tensor(ib, device=dev)
+                pm = ident.clone()
+                pm[ia_t], pm[ib_t] = ib_t, ia_t
+                tip_a = u[:, ends[fing == fi][-1]]
+                tip_b = u[:, ends[fing == fi + 1][-1]]
+                close = (tip_a - tip_b).norm(dim=-1) < cfg.swap_within_px
+                idx = torch.cat([ia_t, ib_t])
+                dlt = (mean[:, pm] - mean)[:, idx]  # (M, 2k)
+                Ps = cov[:, idx][:, :, idx] + 1e-12 * torch.eye(len(idx), dtype=dt, device=dev)
+                m2 = (dlt.unsqueeze(1) @ torch.linalg.solve(Ps, dlt.unsqueeze(-1)))[:, 0, 0]
+                sw_perm.append(pm)
+                sw_valid.append(close & (m2 > cfg.merge_distance**2))
+            k = len(pairs)
+            perm = torch.cat([perm, torch.stack(sw_perm).expand(M, k, n)], 1)
+            sign = torch.cat([sign, torch.ones(M, k, n, dtype=dt, device=dev)], 1)
+            offset = torch.cat([offset, torch.zeros(M, k, n, dtype=dt, device=dev)], 1)
+            valid = torch.cat([valid, torch.stack(sw_valid, 1)], 1)
+        valid = valid & active[:, None]
+        # a branch that already violates a constraint by far would be rejected at once
+        A, upper, lower = self.ekf.constraint_rows(mean)
+        if A.shape[0]:
+            cand = sign * mean.gather(1, perm.reshape(M, -1)).reshape(perm.shape) + offset
+            proj = cand @ A.T  # (M, S', K)
+            sd = ((cov @ A.T) * A.T).sum(1).clamp(min=1e-30).sqrt()  # parent's σ along a_k
+            c = torch.minimum(upper - proj, proj - lower) / sd.unsqueeze(1)
+            valid = valid & (c.amin(-1) >= -cfg.reject_below)
+        return {"perm": perm, "sign": sign, "offset": offset, "valid": valid}
+
+    def spawn(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor]:
+        """Branches of the predicted hypotheses into the set; returns the new set and (B,)
+        the number spawned."""
+        B, H, n = hs.mean.shape
+        dev = hs.mean.device
+        if self.parts.S == 0:
+            return hs, torch.zeros(B, dtype=torch.long, device=dev)
+        br = self.branches(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n),
+                           hs.active.reshape(B * H))
+        S = br["valid"].shape[1]
+        # pool = existing hypotheses ∪ candidate branches; keep the H most probable, existing
         # ones first at equal weight (a branch has half its parent's weight)
         parent_w = hs.log_weight.reshape(B, H, 1).expand(B, H, S)
-        mirror_w = torch.where(cand.reshape(B, H, S), parent_w - math.log(2.0), -math.inf)
+        branch_w = torch.where(br["valid"].reshape(B, H, S), parent_w - math.log(2.0), -math.inf)
         prio = torch.cat([torch.where(hs.active, hs.log_weight, -math.inf),
-                          mirror_w.reshape(B, H * S) - 1e-9], 1)  # (B, H + HS)
+                          branch_w.reshape(B, H * S) - 1e-9], 1)  # (B, H + HS)
         top = prio.topk(H, dim=1).indices
         chosen = torch.zeros_like(prio, dtype=torch.bool).scatter_(
             1, top, torch.isfinite(prio.gather(1, top)))
-        keep, mir = chosen[:, :H], chosen[:, H:]  # (B, H), (B, HS)
-        n_new = mir.sum(1)
-        # existing survivors stay in their slots; chosen mirrors fill the others in order
+        keep, new = chosen[:, :H], chosen[:, H:]  # (B, H), (B, HS)
+        n_new = new.sum(1)
+        # existing survivors stay in their slots; chosen branches fill the others in order
         free_order = torch.sort((~keep).to(torch.int8), dim=1, descending=True, stable=True).indices
-        mir_order = torch.sort(mir.to(torch.int8), dim=1, descending=True, stable=True).indices
-        j = torch.arange(H, device=flat.device).expand(B, H)
-        filled = j < n_new.unsqueeze(1)  # (B, H) the j-th free slot gets the j-th mirror
-        src = mir_order[:, :H]  # (B, H) pool index (within the mirrors) of the j-th mirror
-        slot_parent = torch.arange(H, device=flat.device).expand(B, H).clone()
-        slot_part = torch.full((B, H), -1, dtype=torch.long, device=flat.device)
-        dump = torch.full((B, H), H, dtype=torch.long, device=flat.device)
-        tgt = torch.where(filled, free_order, dump)  # (B, H) slot index, H = nowhere
+        new_order = torch.sort(new.to(torch.int8), dim=1, descending=True, stable=True).indices
+        j = torch.arange(H, device=dev).expand(B, H)
+        filled = j < n_new.unsqueeze(1)  # (B, H) the j-th free slot gets the j-th branch
+        src = new_order[:, :H]  # (B, H) pool index (within the branches) of the j-th branch
+        slot_parent = torch.arange(H, device=dev).expand(B, H).clone()
+        slot_part = torch.full((B, H), -1, dtype=torch.long, device=dev)
+        tgt = torch.where(filled, free_order, torch.full_like(free_order, H))  # H = nowhere
         par_buf = torch.cat([slot_parent, slot_parent[:, :1]], 1)
         part_buf = torch.cat([slot_part, slot_part[:, :1]], 1)
         par_buf.scatter_(1, tgt, src // S)
@@ -181,25 +249,25 @@ class MultiHypothesisEKF:
         slot_parent, slot_part = par_buf[:, :H], part_buf[:, :H]
         active = keep | (slot_part >= 0)
         # inactive slots copy the best hypothesis (finite algebra, ignored results)
-        best = hs.best.unsqueeze(1).expand(B, H)
-        slot_parent = torch.where(active, slot_parent, best)
-        is_m = slot_part >= 0
+        slot_parent = torch.where(active, slot_parent, hs.best.unsqueeze(1).expand(B, H))
+        is_b = slot_part >= 0
         mean = _gather_slots(hs.mean, slot_parent)  # (B, H, n)
         cov = _gather_slots(hs.cov, slot_parent)
-        part = slot_part.clamp(min=0)
-        delta = _gather_slots(an.delta.reshape(B, H, S), slot_parent).gather(
-            2, part.unsqueeze(-1)).squeeze(-1)  # (B, H)
-        ti, di = th[part], dth[part]  # (B, H) state indices of the reflected entries
-        sign = torch.ones_like(mean)
-        neg = torch.where(is_m, -1.0, 1.0).to(mean.dtype).unsqueeze(-1)
-        sign.scatter_(2, ti.unsqueeze(-1), neg).scatter_(2, di.unsqueeze(-1), neg)
-        theta_new = mean.gather(2, ti.unsqueeze(-1)).squeeze(-1) + torch.where(is_m, delta, 0.0)
-        mean = mean * sign
-        mean.scatter_(2, ti.unsqueeze(-1), theta_new.unsqueeze(-1))
+        # each slot's transform: its branch's, or the identity
+        flat_idx = (slot_parent * S + slot_part.clamp(min=0)).reshape(B, H)
+        take = lambda t: t.reshape(B, H * S, n).gather(  # noqa: E731
+            1, flat_idx[..., None].expand(B, H, n))
+        ident = torch.arange(n, device=dev).expand(B, H, n)
+        perm = torch.where(is_b[..., None], take(br["perm"]), ident)
+        sign = torch.where(is_b[..., None], take(br["sign"]), torch.ones_like(mean))
+        offset = torch.where(is_b[..., None], take(br["offset"]), torch.zeros_like(mean))
+        mean = sign * mean.gather(2, perm) + offset
+        cov = cov.gather(2, perm[..., :, None].expand(B, H, n, n)).gather(
+            3, perm[..., None, :].expand(B, H, n, n))
         cov = cov * sign.unsqueeze(-1) * sign.unsqueeze(-2)
         # weights: a parent with c chosen children shares its weight with them equally
-        children = torch.zeros(B, H, dtype=mean.dtype, device=mean.device).scatter_add_(
-            1, slot_parent, is_m.to(mean.dtype))
+        children = torch.zeros(B, H, dtype=mean.dtype, device=dev).scatter_add_(
+            1, slot_parent, is_b.to(mean.dtype))
         lw = hs.log_weight.gather(1, slot_parent) - torch.log1p(children.gather(1, slot_parent))
         lw = torch.where(active, lw, -math.inf)
         return HypothesisSet(mean, cov, active, lw), n_new
