@@ -113,7 +113,6 @@ class SilhouetteTracker:
     def _rough_placement(self, feats: HandFeatures, dtype) -> tuple[Tensor, Tensor, Tensor]:
         """(wrist (B, 2), direction (B, 2), scale (B,)) of each hand from its features."""
         model = self.model
-        B = len(feats)
         u = feats.direction.to(dtype)
         u = torch.where(torch.isfinite(u).all(-1, keepdim=True), u,
                         torch.tensor([0.0, -1.0], dtype=dtype))

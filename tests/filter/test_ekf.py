@@ -77,7 +77,7 @@ def pendulum_f(x: torch.Tensor) -> torch.Tensor:
 
 def pendulum_f_jac(x: torch.Tensor) -> torch.Tensor:
     th = x[:, 0]
-    one, zero = torch.ones_like(th), torch.zeros_like(th)
+    one = torch.ones_like(th)
     return torch.stack([torch.stack([one, DT * one], -1),
                         torch.stack([-DT * G_OVER_L * torch.cos(th), one], -1)], -2)
 

@@ -33,7 +33,6 @@ def random_states(m, B: int, seed: int, min_line: float = 6.0) -> torch.Tensor:
     """(B, n) float64 states: angles inside their limits, random rotation with |q|² ≈ 1,
     lengths 30-60 px, palm ~60 px; redrawn until every projected line is >= min_line px."""
     g = torch.Generator().manual_seed(seed)
-    L = m.layout
     lo, hi = m.joint_limits()
     J, S = len(m.joint_names), len(m.link_names)
     out = []

@@ -17,11 +17,12 @@ Everything else stays NaN (not observed). Each row also gets its noise std.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from ..core import check_config_numbers
 from ..features.lines import fit_line
 from ..features.types import HandFeatures
 from ..model.hand import HandModel
@@ -57,13 +58,7 @@ class ObservationConfig:
     """the tip is observed only if no other point of the finger lies this much farther out."""
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "use_palm_lines":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-                raise ValueError(f"ObservationConfig.{f.name}: expected a number >= 0, "
-                                 f"got {v!r}")
+        check_config_numbers(self, skip=("use_palm_lines",))
 
 
 class FingerTable:

@@ -12,12 +12,13 @@ them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as Fn
 from torch import Tensor
 
+from ..core import check_config_numbers
 from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
 from .candidates import pose_index, project_to_constraints
@@ -59,10 +60,7 @@ class CoarseConfig:
     refine_lr_quat: float = 0.01
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-                raise ValueError(f"CoarseConfig.{f.name}: expected a number >= 0, got {v!r}")
+        check_config_numbers(self)
         for name in ("candidates", "init_candidates", "keep", "stages"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"CoarseConfig.{name}: expected an int >= 1, got "

@@ -12,7 +12,8 @@ from torch import Tensor
 
 from .errors import DeviceError, DTypeError, ShapeError
 
-__all__ = ["check_shape", "check_float", "check_same_device", "as_batched"]
+__all__ = ["check_shape", "check_float", "check_same_device", "as_batched",
+           "check_config_numbers"]
 
 
 def _fmt(spec_tokens: list[str], dims: dict[str, int]) -> str:
@@ -82,3 +83,17 @@ def as_batched(
             + f", got {tuple(x.shape)}."
         ) from None
     return x
+
+
+def check_config_numbers(config, skip: tuple[str, ...] = ()) -> None:
+    """Every field of a settings dataclass (except ``skip``) is a number >= 0; the error names
+    the class and the field: ``CoarseConfig.keep: expected a number >= 0, got -1``."""
+    from dataclasses import fields
+
+    for f in fields(config):
+        if f.name in skip:
+            continue
+        v = getattr(config, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+            raise ValueError(f"{type(config).__name__}.{f.name}: expected a number >= 0, "
+                             f"got {v!r}")

@@ -41,6 +41,20 @@ class Track:
         return self.cov.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt()
 
 
+def check_run_inputs(model: HandModel, y: Tensor, mean0: Tensor, cov0: Tensor,
+                     visible: Tensor | None) -> dict[str, int]:
+    """Shapes of a whole-sequence run: y (B, T, m), mean0 (B, n), cov0 (B, n, n), visible
+    (B, T, C) or None; returns the bound sizes."""
+    obs = model.observation
+    dims = check_shape(y, "B T m", name="y", dims={"m": obs.m})
+    check_shape(mean0, "B n", name="mean0", dims={"B": dims["B"], "n": model.n})
+    check_shape(cov0, "B n n", name="cov0", dims={"B": dims["B"], "n": model.n})
+    if visible is not None:
+        check_shape(visible, "B T C", name="visible",
+                    dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
+    return dims
+
+
 def initial_belief(model: HandModel, pose: Tensor, shape: Tensor, cfg: TrackerConfig
                    ) -> tuple[Tensor, Tensor]:
     """A diagonal initial belief from a rough pose and a rough shape.
@@ -174,13 +188,7 @@ class ConstrainedEKF:
         Returns:
             A :class:`Track`.
         """
-        obs = self.model.observation
-        dims = check_shape(y, "B T m", name="y", dims={"m": obs.m})
-        check_shape(mean0, "B n", name="mean0", dims={"B": dims["B"], "n": self.model.n})
-        check_shape(cov0, "B n n", name="cov0", dims={"B": dims["B"], "n": self.model.n})
-        if visible is not None:
-            check_shape(visible, "B T C", name="visible",
-                        dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
+        dims = check_run_inputs(self.model, y, mean0, cov0, visible)
         y = y.to(mean0.dtype)
         means, covs, lls = [], [], []
         mean, cov = mean0, cov0

@@ -33,11 +33,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..core import check_shape
 from ..model.hand import HandModel
 from ..model.mirror import MirrorParts
 from .config import TrackerConfig
-from .constrained_ekf import ConstrainedEKF
+from .constrained_ekf import ConstrainedEKF, check_run_inputs
 
 __all__ = ["HypothesisSet", "MultiHypothesisEKF", "MultiTrack"]
 
@@ -389,13 +388,7 @@ class MultiHypothesisEKF:
         Returns:
             A :class:`MultiTrack`.
         """
-        obs = self.model.observation
-        dims = check_shape(y, "B T m", name="y", dims={"m": obs.m})
-        check_shape(mean0, "B n", name="mean0", dims={"B": dims["B"], "n": self.model.n})
-        check_shape(cov0, "B n n", name="cov0", dims={"B": dims["B"], "n": self.model.n})
-        if visible is not None:
-            check_shape(visible, "B T C", name="visible",
-                        dims={"B": dims["B"], "T": dims["T"], "C": obs.n_components})
+        dims = check_run_inputs(self.model, y, mean0, cov0, visible)
         y = y.to(mean0.dtype)
         hs = HypothesisSet.from_belief(mean0, cov0, self.capacity)
         out: dict[str, list] = {k: [] for k in ("mean", "cov", "ll", "live", "sp", "rej", "pr",
