@@ -66,6 +66,12 @@ class PipelineConfig:
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
     contour_iterations: int = 2
+    inject_below_energy: float = 0.0
+    """tracked frames: the best coarse candidate becomes a new hypothesis when it is far from
+    every hypothesis and its silhouette energy is lower than all of theirs by this (0: off;
+    0.02 rescued some sequences from the true start and lost others, on balance no gain)."""
+    inject_distance: float = 4.0
+    """Mahalanobis distance (pose) beyond which a coarse candidate counts as far."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -184,6 +190,58 @@ class SilhouetteTracker:
         hs.log_weight[:, :k] = lw - torch.logsumexp(lw, 1, keepdim=True)
         return hs
 
+    def _inject(self, hs: HypothesisSet, res: CoarseResult, target) -> tuple[HypothesisSet,
+                                                                            Tensor]:
+        """The best coarse candidate becomes a hypothesis of its own where no hypothesis is
+        near it (Mahalanobis > ``inject_distance`` on the pose) and it fits the silhouette
+        better than all of them by ``inject_below_energy``: a recovery the filter's own
+        linearisation cannot make. It takes the most probable hypothesis' covariance, with the
+        first frame's pose spread, and its weight; the update then judges it."""
+        from .coarse.candidates import pose_index
+        from .tracker import initial_belief
+
+        cfg, model = self.config, self.model
+        L = model.layout
+        B, H, n = hs.mean.shape
+        dev = hs.mean.device
+        c = res.x[:, 0]  # (B, n)
+        with torch.no_grad():
+            e_h = self.matcher.energy(hs.mean, target)  # (B, H)
+        e_h = torch.where(hs.active, e_h, torch.inf)
+        idx = pose_index(model).to(dev)
+        diff = (c[:, None] - hs.mean)[..., idx]  # (B, H, d)
+        Pp = hs.cov[..., idx[:, None], idx[None, :]]
+        d2 = (diff.unsqueeze(-2) @ torch.linalg.solve(
+            Pp + 1e-9 * torch.eye(len(idx), dtype=Pp.dtype, device=dev),
+            diff.unsqueeze(-1)))[..., 0, 0]
+        d2 = torch.where(hs.active, d2, torch.inf)
+        go = (d2.amin(1) > cfg.inject_distance ** 2) & (
+            res.energy[:, 0] < e_h.amin(1) - cfg.inject_below_energy)  # (B,)
+        if not bool(go.any()):
+            return hs, go
+        best = hs.best
+        ar = torch.arange(B, device=dev)
+        # the slot: an inactive one, else the least probable (never the best)
+        lw = torch.where(hs.active, hs.log_weight, -torch.inf)
+        lw = lw.masked_fill(torch.arange(H, device=dev)[None] == best[:, None], torch.inf)
+        slot = lw.argmin(1)
+        _, cov0 = initial_belief(model, c[:, L.pose], c[:, L.shape], cfg.tracker)
+        cov = hs.cov[ar, best].clone()
+        pose = torch.arange(L.pose.start, L.pose.stop, device=dev)
+        cov[:, pose[:, None], pose[None, :]] = cov0[:, pose[:, None], pose[None, :]]
+        x = c.clone()
+        x[:, L.dtheta] = hs.mean[ar, best][:, L.dtheta]
+        mean, covs = hs.mean.clone(), hs.cov.clone()
+        active, logw = hs.active.clone(), hs.log_weight.clone()
+        rows = ar[go]
+        mean[rows, slot[go]] = x[go]
+        covs[rows, slot[go]] = cov[go]
+        active[rows, slot[go]] = True
+        logw[rows, slot[go]] = hs.log_weight[rows, best[go]]
+        logw = torch.where(active, logw, -torch.inf)
+        logw = logw - torch.logsumexp(logw, 1, keepdim=True)
+        return HypothesisSet(mean, covs, active, logw), go
+
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
@@ -299,6 +357,9 @@ class SilhouetteTracker:
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)
+            if cfg.inject_below_energy > 0 and t > 0:
+                hs, injected = self._inject(hs, res, target)
+                secs["injected"] = secs.get("injected", 0) + int(injected.sum())
             start = res.x[:, 0] if cfg.start_at_coarse else None
             hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)
             if cfg.contour_std > 0:

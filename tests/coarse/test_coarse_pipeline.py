@@ -145,3 +145,34 @@ def test_blank_and_bad_masks(model):
     with pytest.raises(ValueError, match="grid_scale"):
         CoarseConfig(grid_scale=2.0)
 
+
+
+def test_injection_of_a_far_better_coarse_candidate(model, clip):
+    """With injection on, a coarse candidate far from every hypothesis and fitting better
+    takes a free slot with the best hypothesis' weight; a near one does not."""
+    from dataclasses import replace
+
+    from torchhand.coarse.search import CoarseResult
+    from torchhand.tracker.hypotheses import HypothesisSet
+
+    x, masks = clip
+    L = model.layout
+    cfg = replace(_small_config(), inject_below_energy=0.01)
+    tr = SilhouetteTracker(model, cfg)
+    target = tr.matcher.target(torch.from_numpy(masks[:, 1]), torch.float64)
+    mean, cov = initial_belief(model, x[:, 1, L.pose].clone(), model.rough_shape(),
+                               cfg.tracker)
+    mean[:, L.shape] = x[:, 1, L.shape]
+    wrong = mean.clone()
+    wrong[:, L.theta] = project_to_constraints(model, wrong + 0.6)[:, L.theta]
+    hs = HypothesisSet.from_belief(wrong, cov, 4)
+    truth = x[:, 1:2].clone()
+    e = tr.matcher.energy(truth, target)
+    out, go = tr._inject(hs, CoarseResult(truth, -e / 0.02, e, torch.ones(3)), target)
+    assert go.all() and (out.n_live == 2).all()
+    torch.testing.assert_close(out.mean[:, 1, L.theta], x[:, 1, L.theta])
+    torch.testing.assert_close(out.log_weight[:, :2].exp(), torch.full((3, 2), 0.5,
+                                                                       dtype=torch.float64))
+    near = HypothesisSet.from_belief(x[:, 1], cov, 4)
+    out2, go2 = tr._inject(near, CoarseResult(truth, -e / 0.02, e, torch.ones(3)), target)
+    assert not go2.any() and (out2.n_live == 1).all()
