@@ -4,6 +4,8 @@ from __future__ import annotations
 
 
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -176,3 +178,43 @@ def test_injection_of_a_far_better_coarse_candidate(model, clip):
     near = HypothesisSet.from_belief(x[:, 1], cov, 4)
     out2, go2 = tr._inject(near, CoarseResult(truth, -e / 0.02, e, torch.ones(3)), target)
     assert not go2.any() and (out2.n_live == 1).all()
+
+
+def _foreign_masks(T: int, seed: int) -> np.ndarray:
+    """Hand-like silhouettes that are not made of the model's primitives: an elliptical palm,
+    tapered fingers as polygons, a forearm leaving the image, drifting and turning."""
+    rng = np.random.default_rng(seed)
+    out = np.zeros((T, 240, 320), np.uint8)
+    for t in range(T):
+        m = np.zeros((240, 320), np.uint8)
+        ang = math.radians(10 * math.sin(0.3 * t) + rng.normal(0, 1))
+        cx, cy = 160 + 3 * t, 150
+        u = np.array([math.sin(ang), -math.cos(ang)])
+        ex = np.array([-u[1], u[0]])
+        cv2.ellipse(m, (int(cx), int(cy)), (30, 38), math.degrees(ang), 0, 360, 1, -1)
+        arm = [np.array([cx, cy]) + s * 22 * ex - 30 * u for s in (-1, 1)]
+        arm += [a - 200 * u for a in arm[::-1]]
+        cv2.fillConvexPoly(m, np.round(np.array(arm)).astype(np.int32), 1)
+        for k, (dx, ln) in enumerate(((-22, 55), (-7, 70), (8, 66), (22, 52))):
+            bend = math.radians(25 * math.sin(0.4 * t + k))
+            d = math.cos(bend) * u + math.sin(bend) * ex
+            b = np.array([cx, cy]) + dx * ex + 25 * u
+            n = np.array([-d[1], d[0]])
+            poly = [b + 7 * n, b - 7 * n, b + ln * d - 4 * n, b + ln * d + 4 * n]
+            cv2.fillConvexPoly(m, np.round(np.array(poly)).astype(np.int32), 1)
+        out[t] = m
+    return out
+
+
+@pytest.mark.parametrize("name", ["two_finger", "five_finger"])
+def test_tracker_survives_silhouettes_of_another_hand(name):
+    """Masks from another renderer and hand (forearm, tapered fingers, elliptical palm): the
+    pipeline runs, stays finite and inside the constraints, and keeps at least one
+    hypothesis."""
+    model = load_model(name)
+    masks = np.stack([_foreign_masks(4, s) for s in (0, 1)])
+    out = SilhouetteTracker(model, _small_config()).track(torch.from_numpy(masks))
+    assert torch.isfinite(out.mean).all() and torch.isfinite(out.std).all()
+    assert (out.n_live >= 1).all()
+    v = model.constraints.violation(out.mean.reshape(-1, model.n).double().numpy())
+    assert v.max() < 1.0  # degrees / px: truncation keeps the estimate (nearly) inside
