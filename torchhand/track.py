@@ -56,6 +56,11 @@ class PipelineConfig:
     """first frame: joint draws per finger and start in the coordinate search."""
     init_starts: int = 4
     """first frame: best global candidates the coordinate search refines."""
+    init_rounds: int = 2
+    """first frame: rounds of the coordinate search (palm pose, then each finger)."""
+    init_shift_std_px: float = 4.0
+    init_quat_rel_std: float = 0.08
+    """first frame: std of the palm-pose block's draws (px; relative to |q|, ~9° of turn)."""
     track_block_draws: int = 32
     """tracked frames: joint draws per finger, half around the best candidate and half
     anywhere inside the limits (0: none)."""
@@ -153,7 +158,12 @@ class SilhouetteTracker:
         res = self.matcher.select(x, torch.zeros(x.shape[:2], dtype=dtype), target,
                                   keep=max(cfg.init_starts, cfg.coarse.keep))
         starts = res.x[:, : cfg.init_starts]
-        blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator)
+        q = starts[:, 0, self.model.layout.q]
+        pose_std = torch.cat([torch.full((len(q), 2), cfg.init_shift_std_px, dtype=dtype),
+                              q.norm(dim=-1, keepdim=True).expand(-1, 4) * cfg.init_quat_rel_std],
+                             -1)
+        blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator,
+                           rounds=cfg.init_rounds, pose_std=pose_std)
         merged = CoarseResult(torch.cat([blk.x, res.x[:, cfg.init_starts:]], 1),
                               torch.cat([blk.log_score, res.log_score[:, cfg.init_starts:]], 1),
                               torch.cat([blk.energy, res.energy[:, cfg.init_starts:]], 1),

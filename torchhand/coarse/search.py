@@ -220,8 +220,8 @@ def finger_blocks(model: HandModel) -> list[Tensor]:
 
 
 def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: int,
-                 generator: torch.Generator, rounds: int = 2, std: Tensor | None = None
-                 ) -> CoarseResult:
+                 generator: torch.Generator, rounds: int = 2, std: Tensor | None = None,
+                 pose_std: Tensor | None = None) -> CoarseResult:
     """Coordinate search over fingers: each finger's joints are redrawn (uniformly inside
     their limits, ``draws`` per start) with the rest of the pose fixed, and the best kept; the
     silhouette energy nearly separates over fingers, so this finds what joint draws over all
@@ -231,6 +231,8 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
         start: (B, S, n) starting poses (e.g. the best of a first, global search).
         std: (B, J) per-joint std (rad) to draw around the current pose (prior order), or
             None to draw uniformly inside the limits.
+        pose_std: (B, 6) std of the palm's (t, q) draws around the current pose, a block of
+            its own searched before the fingers in every round; None: the palm stays.
 
     Returns:
         The S improved starts, best first.
@@ -244,7 +246,22 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
     x = start.clone()
     with torch.no_grad():
         e_best = matcher.energy(x, target)  # (B, S)
+    L = model.layout
+    palm_cols = torch.arange(L.t.start, L.q.stop, device=start.device)
     for _ in range(rounds):
+        if pose_std is not None:
+            z = normal_draws(draws, 6, generator, torch.float64).to(start)
+            cand = x[:, :, None].expand(B, S, draws, n).clone()
+            cand[..., palm_cols] = x[:, :, None, palm_cols] + z * pose_std[:, None, None]
+            cand = cand.reshape(B, S * draws, n)
+            with torch.no_grad():
+                e = matcher.energy(cand, target).reshape(B, S, draws)
+            e_min, arg = e.min(-1)
+            better = e_min < e_best
+            pick = cand.reshape(B, S, draws, n).gather(
+                2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
+            x = torch.where(better[..., None], pick, x)
+            e_best = torch.where(better, e_min, e_best)
         for cols in finger_blocks(model):
             cols = cols.to(start.device)
             j = cols - th0
