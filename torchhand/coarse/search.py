@@ -248,20 +248,23 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
         e_best = matcher.energy(x, target)  # (B, S)
     L = model.layout
     palm_cols = torch.arange(L.t.start, L.q.stop, device=start.device)
+
+    def keep_best(cand: Tensor) -> None:  # cand (B, S, D, n): each start keeps its best draw
+        nonlocal x, e_best
+        with torch.no_grad():
+            e = matcher.energy(cand.reshape(B, S * draws, n), target).reshape(B, S, draws)
+        e_min, arg = e.min(-1)
+        better = e_min < e_best
+        pick = cand.gather(2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
+        x = torch.where(better[..., None], pick, x)
+        e_best = torch.where(better, e_min, e_best)
+
     for _ in range(rounds):
         if pose_std is not None:
             z = normal_draws(draws, 6, generator, torch.float64).to(start)
             cand = x[:, :, None].expand(B, S, draws, n).clone()
             cand[..., palm_cols] = x[:, :, None, palm_cols] + z * pose_std[:, None, None]
-            cand = cand.reshape(B, S * draws, n)
-            with torch.no_grad():
-                e = matcher.energy(cand, target).reshape(B, S, draws)
-            e_min, arg = e.min(-1)
-            better = e_min < e_best
-            pick = cand.reshape(B, S, draws, n).gather(
-                2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
-            x = torch.where(better[..., None], pick, x)
-            e_best = torch.where(better, e_min, e_best)
+            keep_best(cand)
         for cols in finger_blocks(model):
             cols = cols.to(start.device)
             j = cols - th0
@@ -275,15 +278,7 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
                 local = x[:, :, None, cols] + z * std[:, None, None, j]
                 far = torch.arange(draws, device=start.device) >= (draws + 1) // 2
                 cand[..., cols] = torch.where(far[:, None], uniform, local)
-            cand = project_to_constraints(model, cand).reshape(B, S * draws, n)
-            with torch.no_grad():
-                e = matcher.energy(cand, target).reshape(B, S, draws)
-            e_min, arg = e.min(-1)
-            better = e_min < e_best
-            pick = cand.reshape(B, S, draws, n).gather(
-                2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
-            x = torch.where(better[..., None], pick, x)
-            e_best = torch.where(better, e_min, e_best)
+            keep_best(project_to_constraints(model, cand))
     score = -e_best / matcher.config.temperature
     order = score.argsort(1, descending=True)
     return CoarseResult(x.gather(1, order[..., None].expand(B, S, n)), score.gather(1, order),
