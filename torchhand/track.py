@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -80,12 +80,6 @@ class PipelineConfig:
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
-    coarse_angle_std_deg: float = 0.0
-    """the best coarse candidate also enters the filter as a measurement of the pose (joint
-    angles with this std; 0 switches it off), so the filter cannot drift away from the
-    silhouette where the features are few (a curled or hidden finger)."""
-    coarse_translation_std: float = 4.0
-    coarse_quat_std: float = 0.05
     seed: int = 0
 
 
@@ -286,30 +280,6 @@ class SilhouetteTracker:
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
         return HypothesisSet(x_lin.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
 
-    def _coarse_measurement(self, hs: HypothesisSet, x_ref: Tensor) -> HypothesisSet:
-        """A linear update of every hypothesis with the pose of the best coarse candidate."""
-        from .coarse.candidates import pose_index
-        from .filter.ekf import _update_impl
-
-        cfg = self.config
-        idx = pose_index(self.model).to(x_ref.device)
-        B, H, n = hs.mean.shape
-        d = idx.numel()
-        Hm = torch.zeros(d, n, dtype=x_ref.dtype, device=x_ref.device)
-        Hm[torch.arange(d), idx] = 1.0
-        std = torch.full((d,), math.radians(cfg.coarse_angle_std_deg), dtype=x_ref.dtype)
-        std[:2], std[2:6] = cfg.coarse_translation_std, cfg.coarse_quat_std
-        y = x_ref[:, idx].unsqueeze(1).expand(B, H, d).reshape(B * H, d)
-        mean, cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
-        y_hat = mean[:, idx]
-        # the quaternion's sign is free (q and -q are one pose): measure the nearer one
-        flip = ((y[:, 2:6] * y_hat[:, 2:6]).sum(-1) < 0)[:, None]
-        y = torch.cat([y[:, :2], torch.where(flip, -y[:, 2:6], y[:, 2:6]), y[:, 6:]], 1)
-        mean, cov, _ = _update_impl(mean, cov, y, y_hat, Hm.expand(B * H, d, n),
-                                    (std ** 2).to(y).expand(B * H, d), None)
-        return HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
-                             hs.log_weight)
-
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,
               initial: HypothesisSet | None = None) -> SilhouetteTrack:
@@ -374,8 +344,6 @@ class SilhouetteTracker:
             hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)
             if cfg.contour_std > 0:
                 hs = self._contour_update(hs, SignedDistance(masks[:, t], dtype), start)
-            if cfg.coarse_angle_std_deg > 0:
-                hs = self._coarse_measurement(hs, res.x[:, 0])
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
@@ -397,7 +365,3 @@ class SilhouetteTracker:
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs)
 
-
-def with_tracker(config: PipelineConfig, **changes) -> PipelineConfig:
-    """``config`` with tracker fields replaced."""
-    return replace(config, tracker=replace(config.tracker, **changes))
