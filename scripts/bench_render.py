@@ -26,6 +26,10 @@ is a median of repeats measured in this run (the machine is shared and 2 OpenMP 
 sometimes stall, so medians, not means). Rows are images/s. Each measurement is a function
 returning its row; ``rows`` and the top-level keys are merged into an existing ``--json`` file,
 so other benchmarks (e.g. tracking fps) can add their rows to the same file.
+
+``track_fps_B1`` and ``track_fps_B256``: end-to-end tracked frames per second from 240×320
+masks (features, coarse stage, filter), aggregate over B sequences, as
+``scripts/bench_track.py`` measures them (``--no-track`` skips them).
 """
 
 from __future__ import annotations
@@ -142,6 +146,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-compile", action="store_true",
                     help="skip the opt-in torch.compile kernel (compiling takes seconds)")
+    ap.add_argument("--no-track", action="store_true",
+                    help="skip the end-to-end tracking rows (scripts/bench_track.py)")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     repeats = 3 if a.quick else 7
@@ -171,6 +177,17 @@ def main(argv=None) -> dict:
                      f"{res_out[f'render_ratio_vs_opencv_compiled_{res}']:.2f} "
                      f"(compile {r['compile_s']:.1f} s)")
         print(line, flush=True)
+    if not a.no_track:  # end-to-end tracked frames per second from masks, coarse stage included
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_track import measure as measure_track
+        from torchhand.track import PipelineConfig
+
+        frames, reps = (3, 1) if a.quick else (5, 3)
+        for B in (1, 256):
+            t = measure_track(model, B, frames, reps, PipelineConfig())
+            rows[f"track_B{B}"] = t
+            res_out[f"track_fps_B{B}"] = t["fps"]
+            print(f"tracking from masks, B={B}: {t['fps']:.1f} frames/s aggregate", flush=True)
     result = {**res_out, "rows": rows, "units": "images/s (candidates rendered and scored)",
               "config": {"model": MODEL, "candidates": N, "image_px": IMAGE,
                          "threads": a.threads, "repeats": repeats, "statistic": "median",

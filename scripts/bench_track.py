@@ -3,7 +3,8 @@
 
     python scripts/bench_track.py --json OUT.json [--quick]
 
-Sequences of the two_finger model rendered by OpenCV (240×320); the tracker continues from a
+(``scripts/bench_render.py`` runs the same measurement and merges its keys.) Sequences of the
+two_finger model rendered by OpenCV (240×320); the tracker continues from a
 belief at the first frame (the first-frame search is a one-off and timed apart), then tracks
 ``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256``, ``rows``.
