@@ -130,12 +130,8 @@ class SilhouetteTracker:
         wrist = torch.where(feats.wrist_valid[:, None], feats.wrist.to(dtype),
                             cen - 0.5 * u * area.clamp(min=1).sqrt()[:, None])
         # the rough model's silhouette area at scale 1 (palm face + straight fingers)
-        r = model.rough_shape()
-        L = model.layout
-        thick = torch.tensor([j.link.thickness for f in model.spec.fingers for j in f.joints
-                              if j.link is not None], dtype=torch.float64)
-        lengths = r[: L.r.stop - L.r.start]
-        model_area = float(r[-3] * r[-2] + (lengths * thick).sum())
+        r = model.rough_shape()  # link lengths in link-table order, then rw, rh, rd
+        model_area = float(r[-3] * r[-2] + (r[:-3] * model.links.thickness).sum())
         # fingers are often bent: the hand looks smaller than straight, so aim a bit low
         scale = (area / (0.8 * model_area)).clamp(min=0.05).sqrt()
         return wrist, u, scale

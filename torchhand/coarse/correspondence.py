@@ -65,27 +65,19 @@ class FingerTable:
     """Index tables of a hand model's fingers, links and observation components."""
 
     def __init__(self, model: HandModel):
-        obs, spec = model.observation, model.spec
+        obs, spec, lk = model.observation, model.spec, model.links
         self.F = len(spec.fingers)
-        pts, comp_axis = [], []
-        k = 1
-        for f in spec.fingers:
-            chain = [k]
-            k += 1
-            links = []
-            for jt in f.joints:
-                if jt.link is not None:
-                    chain.append(k)
-                    links.append(obs.component(f"axis:{jt.link.name}"))
-                    k += 1
-            pts.append(chain)
-            comp_axis.append(links)
-        self.max_links = max(len(c) - 1 for c in pts)
-        pad = lambda rows, v: [r + [v] * (self.max_links + 1 - len(r)) for r in rows]  # noqa
-        self.points = torch.tensor(pad(pts, -1))  # (F, Lk + 1) base, then link ends
-        self.n_links = torch.tensor([len(c) - 1 for c in pts])  # (F,)
+        self.n_links = torch.bincount(lk.finger, minlength=self.F)  # (F,)
+        first = torch.cumsum(self.n_links, 0) - self.n_links  # each finger's first link
+        pos = torch.arange(lk.S) - first[lk.finger]  # a link's place in its finger
+        self.max_links = int(self.n_links.max())
+        self.points = torch.full((self.F, self.max_links + 1), -1)  # base, then link ends
+        self.points[:, 0] = lk.start[first]
+        self.points[lk.finger, pos + 1] = lk.end
         self.tip = self.points.gather(1, self.n_links[:, None])[:, 0]  # (F,)
-        self.axis_comp = torch.tensor([r + [-1] * (self.max_links - len(r)) for r in comp_axis])
+        self.axis_comp = torch.full((self.F, self.max_links), -1)
+        self.axis_comp[lk.finger, pos] = torch.tensor([obs.component(f"axis:{n}")
+                                                       for n in lk.names])
         self.wrist_comp = obs.component(f"point:{spec.wrist_keypoint}")
         self.tip_comp = torch.tensor([obs.component(f"point:{model.keypoint_names[int(t)]}")
                                       for t in self.tip])
@@ -113,8 +105,7 @@ class SilhouetteObservations:
         B = x_ref.shape[0]
         C, m = obs.n_components, obs.m
         u = obs.image_points(x_ref)  # (B, P, 2)
-        scale = (x_ref[:, model.layout.q] ** 2).sum(-1) if model.camera.kind != "orthographic" \
-            else x_ref.new_full((B,), model.camera.scale)
+        scale = model.camera.image_scale(x_ref[:, model.layout.q])
         f_tip = u[:, table.tip.to(dev)]  # (B, F, 2)
         valid = feats.valid.to(dev)
         tip = feats.tip.to(dev, dt)

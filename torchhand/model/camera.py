@@ -73,6 +73,12 @@ class Camera:
         if not self.scale > 0:
             raise ValueError(f"camera.scale: expected a positive number, got {self.scale!r}")
 
+    def image_scale(self, q: Tensor) -> Tensor:
+        """Image px per model px: q (B, 4) -> (B,): ``|q|²``, or ``scale`` if orthographic."""
+        if self.kind == "orthographic":
+            return q.new_full(q.shape[:1], self.scale)
+        return (q * q).sum(-1)
+
     def to_camera(self, q: Tensor, p: Tensor) -> Tensor:
         """Camera-frame points (x, y image; z depth): q (B, 4), p (B, P, 3) -> (B, P, 3)."""
         c = rotate(q, p)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import torch
@@ -15,7 +17,34 @@ from .layout import ParameterLayout
 from .observation import HandObservation
 from .spec import ModelSpec, load_spec
 
-__all__ = ["HandModel", "load_model"]
+__all__ = ["HandModel", "LinkTable", "load_model"]
+
+
+@dataclass(frozen=True)
+class LinkTable:
+    """Every finger link of a model, in model-file order: the one table renderers, outline
+    samples and the mirror test read.
+
+    Attributes:
+        start, end: (S,) indices into ``kinematics.points`` of the link's two ends (the wrist
+            is point 0, then per finger its base and the end of each link).
+        thickness: (S,) float64, the link's diameter in px.
+        finger: (S,) the finger index; joint: (S,) the state index of the joint carrying it.
+        is_last: (S,) bool, the finger's distal link.
+        names: the links' names, e.g. ``("r11", ...)``.
+    """
+
+    start: Tensor
+    end: Tensor
+    thickness: Tensor
+    finger: Tensor
+    joint: Tensor
+    is_last: Tensor
+    names: tuple[str, ...]
+
+    @property
+    def S(self) -> int:
+        return len(self.names)
 
 
 class HandModel:
@@ -60,6 +89,27 @@ class HandModel:
 
     def with_camera(self, camera: Camera) -> "HandModel":
         return HandModel(self.spec, camera, self.observation.min_line_px)
+
+    @cached_property
+    def links(self) -> LinkTable:
+        """The finger links (:class:`LinkTable`)."""
+        start, end, thick, finger, joint, last, names = [], [], [], [], [], [], []
+        k = 1  # point 0 is the wrist
+        for fi, f in enumerate(self.spec.fingers):
+            carried = [jt for jt in f.joints if jt.link is not None]
+            for li, jt in enumerate(carried):
+                start.append(k)
+                end.append(k + 1)
+                thick.append(jt.link.thickness)
+                finger.append(fi)
+                joint.append(self.layout.index(jt.name))
+                last.append(li == len(carried) - 1)
+                names.append(jt.link.name)
+                k += 1
+            k += 1  # the next finger's base
+        t = torch.tensor
+        return LinkTable(t(start), t(end), t(thick, dtype=torch.float64), t(finger), t(joint),
+                         t(last, dtype=torch.bool), tuple(names))
 
     def joint_limits(self) -> tuple[Tensor, Tensor]:
         """(J,), (J,) joint limits in radians."""

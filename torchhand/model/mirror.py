@@ -48,23 +48,11 @@ class MirrorParts:
     """
 
     def __init__(self, model, min_axis_in_image: float = 0.5):
-        spec, obs = model.spec, model.observation
-        L = model.layout
-        theta, names, start, end = [], [], [], []
-        seg_from, seg_to = obs._seg
-        s = 0
-        for f in spec.fingers:
-            for jt in f.joints:
-                if jt.link is not None:
-                    theta.append(L.index(jt.name) - L.theta.start)
-                    names.append(jt.link.name)
-                    start.append(seg_from[s])
-                    end.append(seg_to[s])
-                    s += 1
+        lk = model.links
         self.model = model
-        self.names = tuple(names)
-        self.theta = torch.tensor(theta)
-        self._start, self._end = torch.tensor(start), torch.tensor(end)
+        self.names = lk.names
+        self.theta = lk.joint - model.layout.theta.start
+        self._start, self._end = lk.start, lk.end
         self.min_axis_in_image = min_axis_in_image
 
     @property

@@ -46,26 +46,12 @@ class OutlineSamples:
                  cap_angles_deg=(-50.0, 0.0, 50.0), box_fractions=(0.25, 0.5, 0.75),
                  other_finger_margin: float = 3.0):
         self.model = model
-        start, end, thick, finger = [], [], [], []
-        last = []
-        k = 1
-        for fi, f in enumerate(model.spec.fingers):
-            links = [j for j in f.joints if j.link is not None]
-            for li, jt in enumerate(links):
-                start.append(k)
-                end.append(k + 1)
-                thick.append(jt.link.thickness)
-                finger.append(fi)
-                last.append(li == len(links) - 1)
-                k += 1
-            k += 1
-        self.start, self.end = torch.tensor(start), torch.tensor(end)
-        self.finger = torch.tensor(finger)
+        lk = model.links
+        self.start, self.end, self.finger, self.is_last = lk.start, lk.end, lk.finger, lk.is_last
+        self.half_thick = 0.5 * lk.thickness
         self.other_finger_margin = other_finger_margin
-        self.half_thick = 0.5 * torch.tensor(thick, dtype=torch.float64)
-        self.is_last = torch.tensor(last)
+        S = lk.S
         fr = torch.tensor(side_fractions, dtype=torch.float64)
-        S = len(start)
         # side samples: (capsule, fraction, side ±1)
         cs, ff, sd = torch.meshgrid(torch.arange(S), torch.arange(len(fr)), torch.tensor([-1, 1]),
                                     indexing="ij")
@@ -112,14 +98,9 @@ class OutlineSamples:
         dnh = torch.stack([-ddh[..., 1, :], ddh[..., 0, :]], -2)
         # radius: thickness/2 times the image scale (|q|², or fixed for orthographic)
         ht = self.half_thick.to(dt).to(dev)
-        if cam.kind == "orthographic":
-            r = ht * cam.scale
-            dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
-            r = r.expand(B, -1)
-        else:
-            s = (q * q).sum(-1, keepdim=True)
-            r = ht * s  # (B, S)
-            dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
+        r = ht * cam.image_scale(q)[:, None]  # (B, S)
+        dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
+        if cam.kind != "orthographic":  # ∂|q|²/∂q = 2q
             dr[..., L.q] = ht[None, :, None] * 2 * q[:, None, :]
         # sides
         c, f, sg = self.side_capsule.to(dev), self.side_f.to(dt).to(dev), \

@@ -23,7 +23,7 @@ from torch import Tensor
 from ..core import check_float, check_shape
 from ..model.hand import HandModel
 
-__all__ = ["Primitives", "capsule_table", "image_scale", "project_primitives"]
+__all__ = ["Primitives", "project_primitives"]
 
 
 @dataclass(frozen=True)
@@ -73,34 +73,6 @@ class Primitives:
                           self.gen[rows], self.finger)
 
 
-def capsule_table(model: HandModel) -> tuple[list[int], list[int], list[float], list[int]]:
-    """Per finger link: (start point, end point, thickness px, finger index), spec order.
-
-    Indices are into ``model.kinematics.points``: the wrist, then per finger its base and the end
-    of each link.
-    """
-    start, end, thick, finger = [], [], [], []
-    k = 1
-    for fi, f in enumerate(model.spec.fingers):
-        for jt in f.joints:
-            if jt.link is not None:
-                start.append(k)
-                end.append(k + 1)
-                thick.append(jt.link.thickness)
-                finger.append(fi)
-                k += 1
-        k += 1  # the next finger's base
-    return start, end, thick, finger
-
-
-def image_scale(model: HandModel, q: Tensor) -> Tensor:
-    """Image pixels per model pixel: (M, 4) -> (M,). ``|q|²`` (weak perspective) or the
-    orthographic camera's fixed ``scale``."""
-    if model.camera.kind == "orthographic":
-        return q.new_full(q.shape[:1], model.camera.scale)
-    return (q * q).sum(-1)
-
-
 def project_primitives(model: HandModel, x: Tensor) -> Primitives:
     """The image primitives of states ``x``: (M, n) -> :class:`Primitives` of M hands.
 
@@ -111,17 +83,16 @@ def project_primitives(model: HandModel, x: Tensor) -> Primitives:
     check_float(x, name="x")
     L = model.layout
     t, q = x[:, L.t], x[:, L.q]
-    start, end, thick, finger = capsule_table(model)
+    lk = model.links
     p = model.kinematics.points(x)  # (M, P, 3) palm frame
     img = model.camera.to_camera(q, p)[..., :2] + t[:, None]  # (M, P, 2)
-    a, b = img[:, start], img[:, end]  # (M, S, 2)
-    s = image_scale(model, q)  # (M,)
-    radius = 0.5 * torch.tensor(thick, dtype=x.dtype, device=x.device) * s[:, None]  # (M, S)
+    a, b = img[:, lk.start.to(x.device)], img[:, lk.end.to(x.device)]  # (M, S, 2)
+    s = model.camera.image_scale(q)  # (M,)
+    radius = 0.5 * lk.thickness.to(x) * s[:, None]  # (M, S)
     rw, rh, rd = x[:, L.palm].unbind(-1)
     z = torch.zeros_like(rw)
     # the box centre and its three edge vectors in the palm frame; to_camera is linear in p
     box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
                        torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)  # (M,4,3)
     bc = model.camera.to_camera(q, box)[..., :2]  # (M, 4, 2)
-    return Primitives(a, b, radius, bc[:, 0] + t, bc[:, 1:],
-                      torch.tensor(finger, dtype=torch.long, device=x.device))
+    return Primitives(a, b, radius, bc[:, 0] + t, bc[:, 1:], lk.finger.to(x.device))

@@ -29,18 +29,6 @@ SHIFT = 8  # sub-pixel bits of cv2's fixed-point polygon coordinates
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
-def _links(model: HandModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Point indices of every link's ends, its thickness and finger: (S,) each."""
-    rows = []
-    base = 1  # points: wrist, then per finger its base and each link end
-    for fi, f in enumerate(model.spec.fingers):
-        links = [jt.link for jt in f.joints if jt.link is not None]
-        rows += [(base + j, base + j + 1, lk.thickness, fi) for j, lk in enumerate(links)]
-        base += len(links) + 1
-    s, e, th, fg = zip(*rows)
-    return np.array(s), np.array(e), np.array(th, dtype=float), np.array(fg)
-
-
 def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Outlines to fill, in mask pixels.
@@ -55,7 +43,9 @@ def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
     x = x.detach()
     L = model.layout
     q, t = x[:, L.q], x[:, L.t]
-    s_idx, e_idx, thick, finger = _links(model)
+    lk = model.links
+    s_idx, e_idx, thick, finger = (v.numpy() for v in (lk.start, lk.end, lk.thickness,
+                                                        lk.finger))
     with torch.no_grad():
         img = (model.camera.to_camera(q, model.kinematics.points(x))[..., :2]
                + t[:, None]).double().numpy()  # (M, P, 2)

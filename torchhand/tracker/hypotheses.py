@@ -178,9 +178,7 @@ class MultiHypothesisEKF:
         if pairs:
             u = an.image_points  # (M, P, 2)
             ends = self.parts._end.to(dev)
-            fing = torch.tensor([self.model.spec.fingers.index(f) for f in
-                                 self.model.spec.fingers for j in f.joints if j.link is not None],
-                                device=dev)
+            fing = self.model.links.finger.to(dev)
             sw_perm, sw_valid = [], []
             for fi, (ia, ib) in enumerate(pairs):
                 ia_t, ib_t = torch.tensor(ia, device=dev), torch.tensor(ib, device=dev)
