@@ -111,6 +111,19 @@ class HandModel:
         return LinkTable(t(start), t(end), t(thick, dtype=torch.float64), t(finger), t(joint),
                          t(last, dtype=torch.bool), tuple(names))
 
+    def palm_zonotope(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """The palm box ``[-rw/2, rw/2] × [0, rh] × [-rd/2, rd/2]`` in the image, as the 2-D
+        zonotope ``c + Σ λ_i g_i`` (λ_i ∈ [-½, ½]): ``(centre (B, 2), gen (B, 3, 2))`` for
+        states x (B, n), the generators being the width, height and thickness edges.
+        Differentiable."""
+        L = self.layout
+        rw, rh, rd = x[:, L.palm].unbind(-1)
+        z = torch.zeros_like(rw)
+        box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
+                           torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)
+        bc = self.camera.to_camera(x[:, L.q], box)[..., :2]  # to_camera is linear in p
+        return bc[:, 0] + x[:, L.t], bc[:, 1:]
+
     def joint_limits(self) -> tuple[Tensor, Tensor]:
         """(J,), (J,) joint limits in radians."""
         lim = torch.tensor([j.limits for f in self.spec.fingers for j in f.joints],

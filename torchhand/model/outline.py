@@ -133,7 +133,6 @@ class OutlineSamples:
     def _visible(self, p: Tensor, a: Tensor, b: Tensor, r: Tensor, x: Tensor) -> Tensor:
         """(B, K) bool: the sample lies on the outline of the union of all parts."""
         model = self.model
-        L = model.layout
         with torch.no_grad():
             B, K, _ = p.shape
             S = a.shape[1]
@@ -157,13 +156,7 @@ class OutlineSamples:
             margin = torch.where(other, self.other_finger_margin, -0.5)
             in_caps = (dist < margin[None]).any(-1)
             # the palm zonotope
-            q = x[:, L.q]
-            rw, rh, rd = x[:, L.palm].unbind(-1)
-            z = torch.zeros_like(rw)
-            box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
-                               torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)
-            bc = model.camera.to_camera(q, box)[..., :2]
-            centre, gen = bc[:, 0] + x[:, L.t], bc[:, 1:]  # (B, 2), (B, 3, 2)
+            centre, gen = model.palm_zonotope(x)  # (B, 2), (B, 3, 2)
             g2 = (gen * gen).sum(-1)
             small = g2 <= 1e-8 * g2.sum(-1, keepdim=True)
             g = torch.where(small[..., None], gen.roll(-1, dims=1), gen)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor
 
 from ..core import check_float, check_shape
@@ -89,10 +88,5 @@ def project_primitives(model: HandModel, x: Tensor) -> Primitives:
     a, b = img[:, lk.start.to(x.device)], img[:, lk.end.to(x.device)]  # (M, S, 2)
     s = model.camera.image_scale(q)  # (M,)
     radius = 0.5 * lk.thickness.to(x) * s[:, None]  # (M, S)
-    rw, rh, rd = x[:, L.palm].unbind(-1)
-    z = torch.zeros_like(rw)
-    # the box centre and its three edge vectors in the palm frame; to_camera is linear in p
-    box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
-                       torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)  # (M,4,3)
-    bc = model.camera.to_camera(q, box)[..., :2]  # (M, 4, 2)
-    return Primitives(a, b, radius, bc[:, 0] + t, bc[:, 1:], lk.finger.to(x.device))
+    centre, gen = model.palm_zonotope(x)
+    return Primitives(a, b, radius, centre, gen, lk.finger.to(x.device))
