@@ -24,15 +24,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .coarse.candidates import initial_candidates, prior_candidates
+from .coarse.candidates import initial_candidates, pose_index, prior_candidates
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, block_search
 from .core import check_shape
 from .features import FeatureConfig, HandFeatures, extract_features
 from .features.distance import SignedDistance
-from .model.outline import OutlineSamples
+from .filter.ekf import _update_impl
 from .model.hand import HandModel
-from .tracker import TrackerConfig
+from .model.outline import OutlineSamples
+from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 
 __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
@@ -167,8 +168,6 @@ class SilhouetteTracker:
 
     def _initial_set(self, res: CoarseResult) -> HypothesisSet:
         """The best coarse candidates as the first hypotheses, with the prior's spread."""
-        from .tracker import initial_belief
-
         model, cfg = self.model, self.config.tracker
         L = model.layout
         H = cfg.hypotheses
@@ -197,9 +196,6 @@ class SilhouetteTracker:
         better than all of them by ``inject_below_energy``: a recovery the filter's own
         linearisation cannot make. It takes the most probable hypothesis' covariance, with the
         first frame's pose spread, and its weight; the update then judges it."""
-        from .coarse.candidates import pose_index
-        from .tracker import initial_belief
-
         cfg, model = self.config, self.model
         L = model.layout
         B, H, n = hs.mean.shape
@@ -247,8 +243,6 @@ class SilhouetteTracker:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
         outline sample's signed distance to the mask boundary should be 0 (std
         ``contour_std``, inflated for large residuals so a mismatched part pulls gently)."""
-        from .filter.ekf import _update_impl
-
         cfg = self.config
         B, H, n = hs.mean.shape
         prior_mean, prior_cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
