@@ -98,6 +98,7 @@ class SilhouetteTrack:
     observed_rows: Tensor  # (B, T) rows of h filled from the features
     fingers_seen: Tensor  # (B, T) fingers matched to a protrusion
     seconds: dict = field(default_factory=dict)  # time per stage
+    cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
 
 
 class SilhouetteTracker:
@@ -272,7 +273,7 @@ class SilhouetteTracker:
 
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,
-              initial: HypothesisSet | None = None) -> SilhouetteTrack:
+              initial: HypothesisSet | None = None, keep_cov: bool = False) -> SilhouetteTrack:
         """Track B sequences of T masks.
 
         Args:
@@ -280,6 +281,7 @@ class SilhouetteTracker:
             progress: optional callable ``(t, T)`` after each frame.
             initial: a belief to continue from (the hypotheses after the frame before
                 ``masks[:, 0]``), instead of the first-frame search.
+            keep_cov: also return every frame's covariance of the most probable hypothesis.
 
         Returns:
             A :class:`SilhouetteTrack`.
@@ -293,7 +295,7 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers")}
+                               "fingers", "cov")}
         hs = initial
         if hs is not None and hs.mean.shape[0] != B:
             raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
@@ -342,6 +344,8 @@ class SilhouetteTracker:
             ar = torch.arange(B)
             out["mean"].append(hs.mean[ar, bi])
             out["std"].append(hs.cov[ar, bi].diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+            if keep_cov:
+                out["cov"].append(hs.cov[ar, bi])
             out["live"].append(hs.n_live)
             out["sp"].append(info["spawned"])
             out["rej"].append(info["rejected"])
@@ -353,5 +357,6 @@ class SilhouetteTracker:
                 progress(t + 1, T)
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
-                               st("cand"), st("energy"), st("rows"), st("fingers"), secs)
+                               st("cand"), st("energy"), st("rows"), st("fingers"), secs,
+                               st("cov") if keep_cov else None)
 

@@ -1,4 +1,8 @@
-"""The ``torchhand`` command line. Each command is a thin module; numerics live elsewhere."""
+"""The ``torchhand`` command line. Each command is a thin module; numerics live elsewhere.
+
+Exit codes: 0 done; 1 the work failed (a one-line reason on stderr, or some sequences failed);
+2 bad command-line usage; 130 interrupted.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +12,31 @@ import sys
 __all__ = ["main"]
 
 
-def main(argv: list[str] | None = None) -> int:
-    from . import demo
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line on stderr (the full usage stays behind ``--help``)."""
 
-    ap = argparse.ArgumentParser(prog="torchhand", description="Pose and individual shape of an "
-                                 "articulated hand from monocular silhouettes.")
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("demo", help="the paper's synthetic experiment on bundled settings",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    demo.add_arguments(p)
-    p.set_defaults(func=demo.run)
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import bench, demo, evaluate, fit, plot, synth
+
+    ap = _Parser(prog="torchhand", description="Pose and individual shape of an articulated "
+                 "hand from monocular silhouettes or keypoints, with an uncertainty for every "
+                 "parameter.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, mod in (("demo", demo), ("synth", synth), ("fit", fit), ("eval", evaluate),
+                      ("plot", plot), ("bench", bench)):
+        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__.split("\n\n")[0],
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.run)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
         ap.print_help()
@@ -25,10 +44,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except KeyboardInterrupt:
-        print("torchhand: interrupted", file=sys.stderr)
+        print(f"torchhand {args.command}: interrupted (finished results are kept)",
+              file=sys.stderr)
         return 130
-    except (ValueError, TypeError, OSError) as e:
-        print(f"torchhand {args.command}: {str(e).splitlines()[0]}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, ImportError, KeyError, RuntimeError) as e:
+        msg = str(e).strip().splitlines()
+        msg = msg[0] if msg else type(e).__name__
+        if isinstance(e, KeyError):
+            msg = msg.strip("'\"")
+        print(f"torchhand {args.command}: {msg}", file=sys.stderr)
         return 1
 
 

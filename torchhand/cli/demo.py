@@ -14,6 +14,8 @@ import torch
 from ..experiments import PaperExperiment, run_paper_experiment
 from ..experiments.figures import paper_figures
 
+HELP = "the paper's synthetic experiment on bundled settings"
+
 TARGETS = {"r13_abs_err_median_px": ("<=", 1.5), "r13_coverage_2sigma": (">=", 0.9),
            "joint_rmse_deg": ("<=", 5.0)}
 
@@ -21,10 +23,15 @@ TARGETS = {"r13_abs_err_median_px": ("<=", 1.5), "r13_coverage_2sigma": (">=", 0
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", default="results/demo", help="folder for figures and metrics")
     ap.add_argument("--json", default=None, help="also write the metrics JSON here")
-    ap.add_argument("--seeds", type=int, default=200, help="sequences per user")
-    ap.add_argument("--frames", type=int, default=55, help="frames per sequence")
-    ap.add_argument("--seed", type=int, default=0, help="base random seed")
-    ap.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    ap.add_argument("--config", default=None, help="experiment YAML (default: the shipped "
+                    "experiments/paper); the options below override its fields")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a field, e.g. --set tracker.iterations=2 (repeatable)")
+    ap.add_argument("--seeds", type=int, default=None, help="sequences per user (default 200)")
+    ap.add_argument("--frames", type=int, default=None, help="frames per sequence (default 55)")
+    ap.add_argument("--seed", type=int, default=None, help="base random seed (default 0)")
+    ap.add_argument("--dtype", choices=["float64", "float32"], default=None,
+                    help="filter dtype (default float64)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: leave as is)")
     ap.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     ap.add_argument("--quiet", action="store_true", help="print only the table")
@@ -58,12 +65,21 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    exp = PaperExperiment(seeds=args.seeds, frames=args.frames, seed=args.seed, dtype=args.dtype)
+    from ..io.config import builtin_config, dump_config, load_experiment, parse_override
+
+    overrides = dict(parse_override(x) for x in args.set)
+    overrides.update({k: getattr(args, k) for k in ("seeds", "frames", "seed", "dtype")
+                      if getattr(args, k) is not None})
+    path = args.config or builtin_config("experiments/paper")
+    if not str(path).endswith((".yaml", ".yml")):
+        path = builtin_config(path)
+    exp = load_experiment(path, PaperExperiment, overrides)
     say(f"paper experiment: 2 users x {exp.seeds} seeds x {exp.frames} frames, {exp.dtype}")
     t0 = time.perf_counter()
     res = run_paper_experiment(exp, progress=say)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    dump_config(exp, out / "config.yaml")  # the resolved settings, next to the results
     if not args.no_figures:
         for p in paper_figures(res, out):
             say(f"wrote {p}")

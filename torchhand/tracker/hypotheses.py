@@ -374,7 +374,8 @@ class MultiHypothesisEKF:
         return self.correct(hs, y, visible, noise_var)
 
     def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
-            keep_cov: bool = True, keep_hypotheses: bool = False) -> MultiTrack:
+            keep_cov: bool = True, keep_hypotheses: bool = False,
+            start0: Tensor | None = None) -> MultiTrack:
         """Filter whole sequences with the hypothesis set.
 
         Args:
@@ -382,6 +383,8 @@ class MultiHypothesisEKF:
             mean0: (B, n), cov0: (B, n, n) the belief before the first frame (one hypothesis).
             keep_cov: store the reported covariance of every frame (else its diagonal).
             keep_hypotheses: also store every slot's mean, std and weight per frame.
+            start0: (B, n) where the first frame's update first linearises h (e.g. a
+                multi-start search's winner), or None (``mean0``); the prior stays ``mean0``.
 
         Returns:
             A :class:`MultiTrack`.
@@ -392,8 +395,11 @@ class MultiHypothesisEKF:
         out: dict[str, list] = {k: [] for k in ("mean", "cov", "ll", "live", "sp", "rej", "pr",
                                                 "hm", "hsd", "hw")}
         for t in range(dims["T"]):
-            hs, info = self.step(hs, y[:, t], None if visible is None else visible[:, t],
-                                 predict=t > 0)
+            vis = None if visible is None else visible[:, t]
+            if t == 0:
+                hs, info = self.correct(hs, y[:, 0], vis, None, start0)
+            else:
+                hs, info = self.step(hs, y[:, t], vis)
             b = hs.best
             m = _gather_slots(hs.mean, b[:, None])[:, 0]
             c = _gather_slots(hs.cov, b[:, None])[:, 0]

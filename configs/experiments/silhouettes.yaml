@@ -1,0 +1,213 @@
+# Tracking from rendered silhouettes (torchhand.experiments.silhouettes.SilhouetteExperiment),
+# written out with its defaults: loading this file gives SilhouetteExperiment().
+# Units: px, degrees, frames.
+
+# sequences per model and user.
+seeds: 100
+
+# frames per sequence.
+frames: 55
+
+# models tracked, one after the other (built-in names or model files).
+models: [two_finger, five_finger]
+
+# px, height of the rendered masks.
+height: 240
+
+# px, width of the rendered masks.
+width: 320
+
+# degrees the palm is turned about the finger direction (three-quarter view).
+yaw_deg: 45.0
+
+# weak-perspective scale |q|² of the synthetic hand.
+scale: 0.8
+
+# frames per sequence in which one finger is hidden.
+hidden_frames: 3
+
+# base seed of motion, occlusions and rendering.
+seed: 0
+
+# the silhouette pipeline's settings.
+pipeline:
+  # the pipeline's own filter settings (defaults differ from the keypoint filter's: wider
+  # initial pose, 4 hypotheses).
+  tracker:
+    # px, std of an observed keypoint coordinate.
+    point_std: 1.0
+    # degrees, std of a line's angle α.
+    angle_std_deg: 1.0
+    # px, std of a line's distance ρ.
+    rho_std: 1.0
+    # px per frame, random-walk std of the wrist translation.
+    translation_std: 2.0
+    # degrees per frame, random-walk std of the palm rotation (about each axis).
+    rotation_std_deg: 3.0
+    # per frame, random-walk std of the relative weak-perspective scale |q|².
+    scale_std: 0.002
+    # degrees per frame², white angular acceleration (digest: the type-2 knowledge).
+    accel_std_deg: 2.5
+    # Gauss-Newton iterations of the update (1 = the EKF; more = iterated EKF, which
+    # relinearises at the corrected mean and keeps the covariance honest when the prior is
+    # wide).
+    iterations: 2
+    # Cut the predicted density by the model's constraints (false: the plain EKF).
+    truncate: true
+    # Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule).
+    skip_above: 1.0
+    # Lines whose predicted segment is shorter than this are not used (no direction).
+    min_line_px: 10.0
+    # Capacity H of the multi-hypothesis tracker: mirror-depth branches kept per sequence.
+    hypotheses: 4
+    # Eq. 28 threshold: a link whose image barely moves with its root joint, ‖∂(image of its
+    # end)/∂θ‖ / |link| < ambiguity_below (the sine of its angle to the depth turning point, for
+    # an axis in the image plane), spawns its mirror branch.
+    ambiguity_below: 0.3
+    # A hypothesis is dropped when, after its update, some constraint's normalised distance c_k
+    # is below -reject_below (a violation of more than that many σ).
+    reject_below: 4.0
+    # Hypotheses closer than this Mahalanobis distance are merged (the lighter is absorbed).
+    merge_distance: 1.0
+    # Also branch on finger identity: two neighbouring fingers whose ends are closer than this
+    # in the image (px) exchange their distal joints in a new hypothesis (0: off; a silhouette
+    # cannot tell overlapping fingers apart, only their motion can).
+    swap_within_px: 0.0
+    # A hypothesis whose weight falls below this fraction of the best one's is dropped.
+    prune_weight: 0.0001
+    # px, initial std of the wrist.
+    init_translation_std: 4.0
+    # initial std of each quaternion component.
+    init_quat_std: 0.05
+    # degrees, initial std of each joint angle.
+    init_angle_std_deg: 12.0
+    # degrees per frame, initial std of each joint velocity.
+    init_velocity_std_deg: 3.0
+    # px, initial std of each link length (the rough shape's uncertainty).
+    init_length_std: 3.0
+    # px, initial std of each palm dimension.
+    init_palm_std: 3.0
+    # relative std of a common size factor shared by all lengths and palm dimensions (people
+    # differ first in overall size: a large hand has long fingers *and* a wide palm). It adds
+    # (σ_size r̄)(σ_size r̄)ᵀ to the initial shape covariance.
+    init_size_std: 0.08
+  # coarse search: candidates per frame, kept hypotheses, the energy.
+  coarse:
+    # candidates per sequence and tracked frame, in prior order.
+    candidates: 64
+    # candidates per sequence for the first frame (no prediction yet).
+    init_candidates: 4096
+    # candidates kept per sequence (the coarse hypotheses).
+    keep: 8
+    # the prior-ordered search evaluates its candidates in this many chunks.
+    stages: 3
+    # a sequence stops searching once its best energy is below this.
+    good_energy: 0.12
+    # coarse raster pixels per image pixel (240×320 -> 60×80).
+    grid_scale: 0.25
+    # of the soft mask, per grid pixel.
+    sharpness: 5.0
+    # grid pixels where the distance terms of the energy saturate.
+    truncation: 3.0
+    # energy -> log-likelihood: -E / temperature.
+    temperature: 0.02
+    # the prediction's std is widened by this for the search.
+    spread: 1.5
+    # px, the search's std of the wrist position is at least this.
+    min_translation_std: 3.0
+    # degrees, the search's std of each joint angle is at least this.
+    min_angle_std_deg: 10.0
+    # the search's std of each quaternion component is at least this.
+    min_quat_std: 0.02
+    # gradient steps on the kept candidates (0: none).
+    refine_steps: 6
+    # refinement step sizes: px of wrist position, degrees of joint angle, quaternion units
+    # (refine_lr_deg, refine_lr_quat).
+    refine_lr_px: 1.0
+    refine_lr_deg: 2.0
+    refine_lr_quat: 0.01
+  # noise and gates of the observations taken from silhouette features.
+  observation:
+    # px, std of a fingertip seen in the silhouette.
+    tip_std: 2.5
+    # the silhouette's end is only roughly the model's wrist (the palm box has thickness).
+    wrist_std: 15.0
+    # degrees, std of a finger segment's angle α (at least).
+    axis_angle_std_deg: 3.0
+    # px: a fitted segment's sideways error; its angle std is at least this over half its
+    # length, and its ρ std adds this angle std times the segment's distance from the origin (ρ
+    # is measured there, so an angle error moves it by that lever).
+    axis_lateral_std: 1.5
+    # px, std of a finger segment's distance ρ (at least).
+    axis_rho_std: 2.0
+    # degrees and px: std of a palm side's α and ρ (palm_rho_std).
+    palm_angle_std_deg: 4.0
+    palm_rho_std: 6.0
+    # the silhouette's palm sides are the box's outline, which the model's mid-plane palm edges
+    # match only in a frontal view: off by default.
+    use_palm_lines: false
+    # a finger matches a protrusion only when their tips are this close (at scale 1).
+    match_gate_px: 30.0
+    # centreline samples a segment needs for its axis to be observed.
+    min_segment_points: 3
+    # centreline samples this close to a joint are left out of both segments.
+    joint_margin_px: 3.0
+    # the tip is observed only if no other point of the finger lies this much farther out.
+    curl_margin_px: 4.0
+  # silhouette feature extraction (lengths in px).
+  features:
+    # P, the slots per image (the most confident fingers are kept).
+    max_protrusions: 8
+    # L, samples of each finger's centreline (evenly spaced, base → tip).
+    centreline_points: 24
+    # std of the Gaussian that smooths the mask's edges before thresholding at 0.5 (removes ±1
+    # px raggedness; shrinks a convex tip of radius R by ~σ²/2R); the outline is located to sub-
+    # pixel precision on that smoothed mask.
+    smooth_sigma: 1.0
+    # a silhouette smaller than this (after cleanup) is "nothing seen".
+    min_area: 200
+    # the palm is the mask opened by a disk of this times the palm's inscribed radius; anything
+    # thinner than twice that disk's radius is a protrusion.
+    palm_open_ratio: 0.6
+    # protrusions below this confidence are dropped.
+    min_confidence: 0.3
+    # a second tip in one protrusion must rise this times the palm radius above the valley
+    # between them (splits fingers that touch near their bases).
+    peak_prominence: 0.15
+    # floating dtype of the result.
+    dtype: float32
+    # threads that extract images in parallel (0: one per CPU, at most 8; 1: none). Results do
+    # not depend on it.
+    workers: 0
+  # first frame: joint draws per finger and start in the coordinate search.
+  init_block_draws: 48
+  # first frame: best global candidates the coordinate search refines.
+  init_starts: 4
+  # first frame: rounds of the coordinate search (palm pose, then each finger).
+  init_rounds: 2
+  # first frame: px, std of the palm-pose block's wrist draws.
+  init_shift_std_px: 4.0
+  # first frame: std of the palm-pose block's quaternion draws, relative to |q| (~9° of turn).
+  init_quat_rel_std: 0.08
+  # tracked frames: joint draws per finger, half around the best candidate and half anywhere
+  # inside the limits (0: none).
+  track_block_draws: 32
+  # px: the silhouette boundary as an observation (model outline samples against the mask's
+  # signed distance); 0 switches it off.
+  contour_std: 1.5
+  # px: outline samples farther than this from the boundary are not used (a part the mask does
+  # not show: occluded, or another model's hand).
+  contour_saturation: 15.0
+  # Gauss-Newton iterations of the contour update.
+  contour_iterations: 2
+  # tracked frames: the best coarse candidate becomes a new hypothesis when it is far from every
+  # hypothesis and its silhouette energy is lower than all of theirs by this (0: off; 0.02
+  # rescued some sequences from the true start and lost others, on balance no gain).
+  inject_below_energy: 0.0
+  # Mahalanobis distance (pose) beyond which a coarse candidate counts as far.
+  inject_distance: 4.0
+  # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
+  # still the prediction): a far-off prediction is outside the outline's pull.
+  start_at_coarse: true
+  # seed of the coarse stage's random draws.
+  seed: 0

@@ -1,0 +1,99 @@
+"""Metrics of a result folder against a synthetic data set's ground truth (``torchhand eval``).
+
+Per sequence, matched by name; angles compared modulo 2π, in degrees:
+
+    joint_rmse_deg            joint angles over all frames from ``skip_frames`` on
+    shape_abs_err_px          |error| of every shape parameter at the last frame (the
+                              personalised shape), and its median over parameters
+    shape_coverage_2sigma     fraction of shape parameters within ±2σ at the last frame
+    keypoint_err_px           mean distance of the fitted keypoints to the noise-free ones
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .io.results import load_result, read_summary
+
+__all__ = ["evaluate"]
+
+
+def _sequence_metrics(res: dict, truth: dict, skip: int) -> dict:
+    names = [str(v) for v in res["names"]]
+    tnames = [str(v) for v in truth["truth_names"]]
+    if names != tnames:
+        raise ValueError("parameter names differ between the result and the truth (another "
+                         "model?)")
+    T = min(len(res["mean"]), len(truth["truth_mean"]))
+    mean, std, x = res["mean"][:T], res["std"][:T], truth["truth_mean"][:T]
+    th = np.array([n.startswith("theta") for n in names])
+    sh = res["is_shape"].astype(bool)
+    e = np.remainder(mean[:, th] - x[:, th] + math.pi, 2 * math.pi) - math.pi
+    first = min(skip, T - 1)
+    es = np.abs(mean[-1, sh] - x[-1, sh])
+    out = {"frames": T,
+           "joint_rmse_deg": float(np.degrees(np.sqrt(np.mean(e[first:] ** 2)))),
+           "joint_err_deg": np.degrees(np.abs(e[first:])).ravel(),
+           "shape_abs_err_px": {n: float(v) for n, v in zip(np.array(names)[sh], es)},
+           "shape_abs_err_median_px": float(np.median(es)),
+           "shape_coverage_2sigma": float(np.mean(es <= 2 * std[-1, sh]))}
+    if "truth_keypoints" in truth:
+        d = np.linalg.norm(res["keypoints"][:T] - truth["truth_keypoints"][:T], axis=-1)
+        out["keypoint_err_px"] = float(np.nanmean(d))
+    return out
+
+
+def evaluate(results: str | Path, truth: str | Path, skip_frames: int = 19) -> dict:
+    """Metrics of every fitted sequence of ``results`` that has a truth file in ``truth``.
+
+    Returns:
+        ``{"sequences": N, "missing": [...], "failed": [...], "joint_rmse_deg": ...,
+        "shape_abs_err_median_px": ..., "shape_coverage_2sigma": ..., "keypoint_err_median_px":
+        ..., "per_sequence": {name: {...}}, "_errors": {metric: array}}`` (``_errors`` holds
+        the per-item errors for a report; not JSON).
+    """
+    results, truth = Path(results), Path(truth)
+    if not results.is_dir():
+        raise FileNotFoundError(f"{results}: no such result folder (expected the --out of a fit)")
+    if not truth.is_dir():
+        raise FileNotFoundError(f"{truth}: no such data-set folder (expected the OUT of "
+                                f"torchhand synth)")
+    summary = read_summary(results)
+    files = sorted(p for p in results.glob("*.npz") if not p.name.startswith("."))
+    if not files:
+        raise FileNotFoundError(f"{results}: no result files (*.npz); expected a fit's output")
+    per, missing = {}, []
+    for p in files:
+        tp = truth / p.name
+        if not tp.exists():
+            missing.append(p.stem)
+            continue
+        t = load_result(tp)
+        if "truth_mean" not in t:
+            raise ValueError(f"{tp}: no truth_mean array (expected a data set from torchhand "
+                             f"synth)")
+        per[p.stem] = _sequence_metrics(load_result(p), t, skip_frames)
+    if not per:
+        raise ValueError(f"{results}: no sequence has a truth file in {truth} (names differ?)")
+    jerr = np.concatenate([m.pop("joint_err_deg") for m in per.values()])
+    shape_err = np.concatenate([list(m["shape_abs_err_px"].values()) for m in per.values()])
+    kp = np.array([m["keypoint_err_px"] for m in per.values() if "keypoint_err_px" in m])
+    failed = sorted(k for k, v in summary.get("sequences", {}).items()
+                    if v.get("status") == "failed")
+    out = {"sequences": len(per), "missing_truth": missing, "failed": failed,
+           "joint_rmse_deg": float(np.sqrt(np.mean(np.radians(jerr) ** 2)) * 180 / math.pi),
+           "shape_abs_err_median_px": float(np.median(shape_err)),
+           "shape_coverage_2sigma": float(np.mean([m["shape_coverage_2sigma"]
+                                                   for m in per.values()])),
+           "per_sequence": per}
+    errors = {"joint error (deg)": jerr, "|shape error| (px)": shape_err,
+              "joint RMSE per sequence (deg)": np.array([m["joint_rmse_deg"]
+                                                          for m in per.values()])}
+    if kp.size:
+        out["keypoint_err_median_px"] = float(np.median(kp))
+        errors["keypoint error per sequence (px)"] = kp
+    out["_errors"] = errors
+    return out

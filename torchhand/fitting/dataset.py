@@ -1,0 +1,234 @@
+"""A data set of sequence files → one result file per sequence, resumable.
+
+The sequences are put in name order and cut into fixed chunks of ``config.batch``; a chunk is
+the unit of work (one batched fit) wherever it runs. After a chunk, each of its sequences'
+files is written atomically, then ``summary.json``. A fit started again with the same
+arguments skips every sequence whose file exists, so an interrupted fit (Ctrl-C, kill -9) loses
+nothing finished. A sequence that cannot be read or fitted is recorded as failed in the
+summary with a one-line reason; the others go on. Results do not depend on how sequences are
+chunked (:func:`torchhand.fitting.fit` keeps a sequence's numbers independent of its batch), so
+a resumed or sharded fit writes the same files as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import torch
+
+from ..io.config import FitConfig, config_hash, dump_config, load_config
+from ..io.inputs import InputError, Sequence, SequenceSource, discover
+from ..io.results import read_summary, save_npz, write_summary
+from ..model.hand import load_model
+from .api import fit
+
+__all__ = ["SequenceResult", "fit_chunk", "fit_dataset", "plan_chunks", "RESULT_INDEPENDENT"]
+
+RESULT_INDEPENDENT = ("batch", "threads")
+"""Config fields that change speed and memory, not results: a fit may resume with others."""
+
+
+@dataclass
+class SequenceResult:
+    """One sequence's outcome: its result arrays, or why it failed."""
+
+    name: str
+    source: str
+    arrays: dict[str, np.ndarray] | None = None
+    error: str | None = None
+    seconds: float = 0.0
+    frames: int = 0
+
+
+def plan_chunks(sources: list[SequenceSource], batch: int) -> list[list[SequenceSource]]:
+    """Fixed chunks of ``batch`` sources in name order."""
+    srcs = sorted(sources, key=lambda s: s.name)
+    return [srcs[i:i + batch] for i in range(0, len(srcs), batch)]
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def _pad_keypoints(seqs: list[Sequence]) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints (B, T_max, K, 2) NaN-padded and visibility (B, T_max, K) False-padded."""
+    T = max(s.T for s in seqs)
+    K = seqs[0].keypoints.shape[1]
+    kp = np.full((len(seqs), T, K, 2), np.nan)
+    vis = np.zeros((len(seqs), T, K), dtype=bool)
+    for i, s in enumerate(seqs):
+        kp[i, :s.T] = s.keypoints
+        vis[i, :s.T] = s.visible if s.visible is not None else True
+    return kp, vis
+
+
+def _pad_masks(seqs: list[Sequence]) -> np.ndarray:
+    T = max(s.T for s in seqs)
+    out = np.zeros((len(seqs), T) + seqs[0].masks.shape[1:], dtype=np.uint8)
+    for i, s in enumerate(seqs):
+        out[i, :s.T] = s.masks
+    return out
+
+
+def _fit_group(seqs: list[Sequence], config: FitConfig, model) -> list[SequenceResult]:
+    t0 = time.perf_counter()
+    if seqs[0].keypoints is not None:
+        kp, vis = _pad_keypoints(seqs)
+        out = fit(keypoints=kp, visible=vis, model=model, config=config)
+    else:
+        out = fit(masks=_pad_masks(seqs), model=model, config=config)
+    dt = (time.perf_counter() - t0) / len(seqs)
+    res = []
+    for i, s in enumerate(seqs):
+        arr = out.arrays(i, s.T)
+        if not np.isfinite(arr["mean"]).all():
+            res.append(SequenceResult(s.name, s.source, error="the estimate is not finite",
+                                      seconds=dt, frames=s.T))
+        else:
+            res.append(SequenceResult(s.name, s.source, arr, seconds=dt, frames=s.T))
+    return res
+
+
+def fit_chunk(sources: list[SequenceSource], config: FitConfig) -> list[SequenceResult]:
+    """Load and fit one chunk (the unit of work of every engine), in ``sources`` order.
+
+    Keypoint sequences are fitted together, mask sequences together per frame size; a group
+    whose batched fit raises is fitted one sequence at a time, so one bad sequence fails alone.
+    """
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    model = load_model(config.model)
+    K = len(model.keypoint_names)
+    results: dict[str, SequenceResult] = {}
+    groups: dict[tuple, list[Sequence]] = {}
+    for src in sources:
+        try:
+            seq = src.load()
+            if seq.keypoints is not None and seq.keypoints.shape[1] != K:
+                raise InputError(f"{src.path}: keypoints has {seq.keypoints.shape[1]} per frame; "
+                                 f"expected {K} for model {model.name!r}")
+            key = ("keypoints",) if seq.keypoints is not None else ("masks",) + seq.masks.shape[1:]
+            groups.setdefault(key, []).append(seq)
+        except Exception as e:  # noqa: BLE001 — a sequence that cannot be read fails alone
+            results[src.name] = SequenceResult(src.name, str(src.path), error=_one_line(e))
+    for seqs in groups.values():
+        try:
+            for r in _fit_group(seqs, config, model):
+                results[r.name] = r
+        except Exception:  # noqa: BLE001 — find the sequence that breaks the batch
+            for s in seqs:
+                try:
+                    results[s.name] = _fit_group([s], config, model)[0]
+                except Exception as e:  # noqa: BLE001
+                    results[s.name] = SequenceResult(s.name, s.source, error=_one_line(e),
+                                                     frames=s.T)
+    return [results[s.name] for s in sources]
+
+
+@dataclass
+class _Progress:
+    """Sequences done, frames per second and time left, on stderr (``tqdm``)."""
+
+    total: int
+    quiet: bool = False
+    frames: int = 0
+    t0: float = field(default_factory=time.perf_counter)
+
+    def __post_init__(self):
+        self.bar = None
+        if not self.quiet and self.total:
+            from tqdm import tqdm
+            self.bar = tqdm(total=self.total, unit="seq", dynamic_ncols=True, smoothing=0.1)
+
+    def update(self, results: list[SequenceResult]):
+        self.frames += sum(r.frames for r in results)
+        if self.bar is not None:
+            fps = self.frames / max(time.perf_counter() - self.t0, 1e-9)
+            failed = sum(r.error is not None for r in results)
+            self.bar.set_postfix_str(f"{fps:,.0f} frames/s" + (f", {failed} failed" if failed
+                                                              else ""), refresh=False)
+            self.bar.update(len(results))
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig | None = None,
+                *, engine: str = "local", address: str | None = None, workers: int | None = None,
+                quiet: bool = True, on_chunk: Callable[[list[SequenceResult]], None] | None = None
+                ) -> dict:
+    """Fit every sequence of ``inputs`` into ``out``; returns the summary.
+
+    Args:
+        inputs: video files, PNG-mask folders, ``.npz`` files or data-set folders.
+        out: the result folder (created). If it holds results of the same config, the fit
+            resumes; results of another config are an error (use another folder).
+        config: the settings (default: :class:`FitConfig`).
+        engine: ``"local"`` (this process) or ``"ray"`` (chunks as Ray tasks).
+        address: a running Ray cluster to join (``engine="ray"``); None starts a local one.
+        workers: CPUs of a local Ray cluster (None: all).
+        quiet: no progress bar.
+        on_chunk: called with each chunk's results after they are written.
+    """
+    from .engines import run_chunks
+
+    cfg = config or FitConfig()
+    out = Path(out)
+    sources = discover(inputs)
+    h = config_hash(cfg, exclude=RESULT_INDEPENDENT)
+    summary = read_summary(out)
+    old = summary.get("config_hash")
+    if old is not None and old != h:
+        raise ValueError(f"{out}: holds results of another config (hash {old}, this one {h}); "
+                         f"expected the same config to resume, or a new --out folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "config.yaml").exists() and old is None:
+        prev = load_config(out / "config.yaml")
+        if config_hash(prev, exclude=RESULT_INDEPENDENT) != h:
+            raise ValueError(f"{out}: holds results of another config (see its config.yaml); "
+                             f"expected the same config to resume, or a new --out folder")
+    dump_config(cfg, out / "config.yaml")
+    summary.update({"format": 1, "model": load_model(cfg.model).name, "config_hash": h})
+    summary.setdefault("sequences", {})
+    done = {s.name for s in sources if (out / f"{s.name}.npz").exists()}
+    for name in done:  # a file is complete (atomic), even if the summary missed it
+        entry = summary["sequences"].get(name, {})
+        if entry.get("status") != "done":
+            summary["sequences"][name] = {"status": "done", "source": entry.get("source", "")}
+    chunks = [[s for s in c if s.name not in done] for c in plan_chunks(sources, cfg.batch)]
+    chunks = [c for c in chunks if c]
+    write_summary(out, summary)
+    bar = _Progress(sum(map(len, chunks)), quiet)
+    try:
+        for results in run_chunks(chunks, cfg, engine=engine, address=address, workers=workers):
+            for r in results:
+                if r.arrays is not None:
+                    save_npz(out / f"{r.name}.npz", **r.arrays)
+                    summary["sequences"][r.name] = {"status": "done", "frames": r.frames,
+                                                    "seconds": round(r.seconds, 4),
+                                                    "source": r.source}
+                else:
+                    summary["sequences"][r.name] = {"status": "failed", "error": r.error,
+                                                    "frames": r.frames, "source": r.source}
+            write_summary(out, summary)
+            bar.update(results)
+            if on_chunk:
+                on_chunk(results)
+    finally:
+        bar.close()
+    summary = read_summary(out)
+    summary["wall_s"] = time.perf_counter() - bar.t0
+    summary["fitted_now"] = bar.total
+    summary["skipped"] = len(done)
+    if bar.frames:
+        summary["frames_per_s"] = bar.frames / max(summary["wall_s"], 1e-9)
+    else:
+        summary["frames_per_s"] = math.nan
+    return summary
