@@ -73,11 +73,12 @@ def palm_affine(model: HandModel, keypoints: Tensor, visible: Tensor) -> tuple[T
     u = keypoints[:, idx]  # (B, P, 2)
     w = (visible[:, idx] & torch.isfinite(u).all(-1)).to(keypoints.dtype)  # (B, P)
     P = torch.cat([p, torch.ones_like(p[:, :1])], -1).expand(u.shape[0], -1, -1)  # (B, P, 3)
+    # weighted normal equations, 3 x 3 per sequence (a batched LU: the same bits whatever
+    # the batch); too few or collinear landmarks fail the solve and take the fallback
     Pw = P * w[..., None]
-    G = Pw.mT @ P + 1e-9 * torch.eye(3, dtype=P.dtype)
-    sol = torch.linalg.solve(G, Pw.mT @ torch.nan_to_num(u))  # (B, 3, 2)
+    sol, info = torch.linalg.solve_ex(Pw.mT @ P, Pw.mT @ torch.nan_to_num(u))  # (B, 3, 2)
     M, t = sol[:, :2].mT, sol[:, 2]
-    ok = w.sum(-1) >= 3
+    ok = (w.sum(-1) >= 3) & (info == 0) & torch.isfinite(sol).flatten(1).all(-1)
     seen = visible & torch.isfinite(keypoints).all(-1)
     cen = (torch.nan_to_num(keypoints) * seen[..., None]).sum(1) / seen.sum(1).clamp(min=1)[:, None]
     M0 = torch.tensor([[1.0, 0.0], [0.0, -1.0]], dtype=M.dtype).expand_as(M)

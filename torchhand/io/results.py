@@ -61,7 +61,8 @@ def save_npz(path: str | Path, **arrays: Any) -> Path:
                 info = zipfile.ZipInfo(f"{key}.npy", date_time=_EPOCH)
                 info.external_attr = 0o644 << 16
                 with zf.open(info, "w", force_zip64=True) as f:
-                    np.lib.format.write_array(f, np.ascontiguousarray(a), allow_pickle=False)
+                    a = a if a.flags.c_contiguous else a.copy(order="C")  # keeps 0-d arrays
+                    np.lib.format.write_array(f, a, allow_pickle=False)
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -1,0 +1,215 @@
+"""The command line end to end: synth → fit → eval → plot, resuming, errors, Ray."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from torchhand.cli import main
+from torchhand.data import FitResults
+from torchhand.io.results import load_result
+
+FAST = ["--set", "silhouettes.coarse.candidates=64", "--set", "silhouettes.init_block_draws=8",
+        "--set", "silhouettes.track_block_draws=8"]
+
+
+def _run(capsys, *argv) -> tuple[int, str, str]:
+    rc = main(list(argv))
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def keypoint_set(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kp") / "data"
+    assert main(["synth", str(d), "--model", "five_finger", "--sequences", "5", "--frames",
+                 "24", "--seed", "3", "--quiet"]) == 0
+    return d
+
+
+def _npz_files(d: Path) -> list[str]:
+    return sorted(p.name for p in d.glob("*.npz"))
+
+
+def test_synth_fit_eval_plot(tmp_path, capsys, keypoint_set):
+    out = tmp_path / "fit"
+    rc, so, se = _run(capsys, "fit", str(keypoint_set), "--out", str(out), "--model",
+                      "five_finger", "--batch", "2", "--quiet")
+    assert rc == 0, se
+    assert _npz_files(out) == _npz_files(keypoint_set)
+    r = load_result(out / "seq_00000.npz")
+    assert r["mean"].shape == (24, r["names"].shape[0]) and r["keypoints"].shape == (24, 21, 2)
+    assert r["hypotheses"].dtype == np.int32 and r["flags"].dtype == np.uint8
+    assert str(r["model"]) == "five_finger" and "cov" not in r
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["done"] == 5 and summary["failed"] == 0
+    assert (out / "config.yaml").read_text().count("five_finger") >= 1
+
+    rc, so, se = _run(capsys, "eval", str(out), "--truth", str(keypoint_set), "--json",
+                      str(tmp_path / "m.json"))
+    assert rc == 0, se
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["sequences"] == 5 and m["joint_rmse_deg"] < 15 and m["keypoint_err_median_px"] < 2
+    assert cv2.imread(str(out / "eval_report.png")) is not None
+
+    rc, so, se = _run(capsys, "plot", str(out), "--truth", str(keypoint_set), "--sequence",
+                      "seq_00001", "--quiet")
+    assert rc == 0, se
+    assert cv2.imread(str(out / "plots" / "seq_00001_params.png")) is not None
+    assert cv2.imread(str(out / "plots" / "seq_00001.png")) is not None
+
+    ds = FitResults(out, window=8)  # the results feed a training pipeline
+    assert len(ds) == 5 * 3 and ds[0]["mean"].shape == (8, len(ds.names))
+
+    # same arguments again: nothing to do, nothing rewritten
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("*.npz")}
+    rc, so, se = _run(capsys, "fit", str(keypoint_set), "--out", str(out), "--model",
+                      "five_finger", "--batch", "2", "--quiet")
+    assert rc == 0 and "5 already done" in so
+    assert before == {p.name: p.stat().st_mtime_ns for p in out.glob("*.npz")}
+
+
+def test_masks_from_png_folder_and_video(tmp_path, capsys):
+    d = tmp_path / "data"
+    assert main(["synth", str(d), "--sequences", "1", "--frames", "3", "--masks", "--size",
+                 "120", "160", "--quiet"]) == 0
+    masks = np.load(d / "seq_00000.npz")["masks"]
+    png = tmp_path / "inputs" / "clip_png"
+    png.mkdir(parents=True)
+    for t, mk in enumerate(masks):
+        cv2.imwrite(str(png / f"frame{t}.png"), mk * 255)
+    vid = tmp_path / "inputs" / "clip_video.mp4"
+    w = cv2.VideoWriter(str(vid), cv2.VideoWriter_fourcc(*"mp4v"), 10, (160, 120), False)
+    for mk in masks:
+        w.write(mk * 255)
+    w.release()
+    out = tmp_path / "fit"
+    rc, so, se = _run(capsys, "fit", str(tmp_path / "inputs"), "--out", str(out), "--quiet",
+                      "--save-cov", *FAST)
+    assert rc == 0, se
+    for name in ("clip_png", "clip_video"):
+        r = load_result(out / f"{name}.npz")
+        assert r["mean"].shape[0] == 3 and r["cov"].shape == (3,) + r["mean"].shape[1:] * 2
+        assert np.isfinite(r["mean"]).all()
+    rc, so, se = _run(capsys, "plot", str(out), "--sequence", "clip_png", "--out",
+                      str(tmp_path / "clip.mp4"), "--quiet")
+    assert rc == 0, se
+    cap = cv2.VideoCapture(str(tmp_path / "clip.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+
+
+def _one_line_error(capsys, *argv, rc_expected=1) -> str:
+    rc, so, se = _run(capsys, *argv)
+    assert rc == rc_expected, (rc, so, se)
+    lines = [ln for ln in se.splitlines() if ln.strip()]
+    assert len(lines) == 1, se
+    return lines[0]
+
+
+def test_errors_are_one_line_and_name_the_problem(tmp_path, capsys, keypoint_set):
+    # a corrupt video: that sequence fails, the good one is fitted, exit 1
+    bad = tmp_path / "mixed"
+    bad.mkdir()
+    (bad / "broken.mp4").write_bytes(os.urandom(2048))
+    (bad / "good.npz").write_bytes((keypoint_set / "seq_00000.npz").read_bytes())
+    np.savez(bad / "wrong_shape.npz", keypoints=np.zeros((10, 21)))
+    err = _one_line_error(capsys, "fit", str(bad), "--out", str(tmp_path / "o1"), "--model",
+                          "five_finger", "--quiet")
+    assert "2 sequences failed" in err and "broken" in err and "cannot read video" in err
+    s = json.loads((tmp_path / "o1" / "summary.json").read_text())
+    assert s["sequences"]["good"]["status"] == "done"
+    assert "keypoints has shape (10, 21)" in s["sequences"]["wrong_shape"]["error"]
+    assert (tmp_path / "o1" / "good.npz").exists()
+    # a keypoint file with the wrong shape, alone
+    err = _one_line_error(capsys, "fit", str(bad / "wrong_shape.npz"), "--out",
+                          str(tmp_path / "o2"), "--model", "five_finger", "--quiet")
+    assert "expected (T, K, 2)" in err
+    # an empty mask folder
+    (tmp_path / "empty").mkdir()
+    err = _one_line_error(capsys, "fit", str(tmp_path / "empty"), "--out", str(tmp_path / "o3"),
+                          "--quiet")
+    assert "empty mask folder" in err
+    # a config with a misspelt field
+    cfg = tmp_path / "fit.yaml"
+    cfg.write_text("model: five_finger\nkeypoints:\n  hypothesis: 4\n")
+    err = _one_line_error(capsys, "fit", str(keypoint_set), "--out", str(tmp_path / "o4"),
+                          "--config", str(cfg), "--quiet")
+    assert "fit.yaml" in err and "keypoints.hypothesis" in err and "'hypotheses'" in err
+    # command-line misuse: exit 2, one line
+    err = _one_line_error(capsys, "fit", str(keypoint_set), rc_expected=2)
+    assert "--out" in err
+    # resuming into a folder of another config is refused
+    out = tmp_path / "o5"
+    assert main(["fit", str(keypoint_set / "seq_00001.npz"), "--out", str(out), "--model",
+                 "five_finger", "--quiet"]) == 0
+    capsys.readouterr()
+    err = _one_line_error(capsys, "fit", str(keypoint_set / "seq_00001.npz"), "--out", str(out),
+                          "--model", "five_finger", "--set", "keypoints.point_std=2", "--quiet")
+    assert "another config" in err
+
+
+def _fit_cmd(data: Path, out: Path) -> list[str]:
+    return [sys.executable, "-m", "torchhand.cli", "fit", str(data), "--out", str(out),
+            "--model", "five_finger", "--batch", "2", "--quiet"]
+
+
+def test_killed_fit_resumes_to_the_same_files(tmp_path, keypoint_set):
+    full = tmp_path / "full"
+    assert subprocess.run(_fit_cmd(keypoint_set, full), capture_output=True).returncode == 0
+    part = tmp_path / "part"
+    p = subprocess.Popen(_fit_cmd(keypoint_set, part), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(part.glob("seq_*.npz"))) < 2:
+        time.sleep(0.01)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    finished = {q.name: q.stat().st_mtime_ns for q in part.glob("seq_*.npz")}
+    assert 2 <= len(finished) < 5, "the kill should land mid-run"
+    r = subprocess.run(_fit_cmd(keypoint_set, part), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert f"{len(finished)} already done, {5 - len(finished)} fitted now" in r.stdout
+    for name, t in finished.items():  # not redone, not rewritten
+        assert (part / name).stat().st_mtime_ns == t
+    assert _npz_files(part) == _npz_files(full)
+    for name in _npz_files(full):
+        assert filecmp.cmp(part / name, full / name, shallow=False), name
+    assert not list(part.glob(".*tmp"))  # no temporary file left behind
+
+
+def test_ctrl_c_exits_130_and_keeps_finished(tmp_path, keypoint_set):
+    out = tmp_path / "int"
+    p = subprocess.Popen(_fit_cmd(keypoint_set, out), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.glob("seq_*.npz")):
+        time.sleep(0.01)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    if p.returncode == 0:
+        pytest.skip("the fit finished before the interrupt arrived")
+    assert p.returncode == 130 and "interrupted" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["done"] == len(list(out.glob("seq_*.npz"))) >= 1
+
+
+def test_ray_engine_gives_the_same_files_as_local(tmp_path, keypoint_set):
+    pytest.importorskip("ray")
+    from torchhand.fitting.dataset import fit_dataset
+    from torchhand.io.config import FitConfig
+    cfg = FitConfig(model="five_finger", batch=2)
+    fit_dataset([keypoint_set], tmp_path / "local", cfg)
+    s = fit_dataset([keypoint_set], tmp_path / "ray", cfg, engine="ray", workers=2)
+    assert s["done"] == 5 and s["failed"] == 0
+    for name in _npz_files(tmp_path / "local"):
+        assert filecmp.cmp(tmp_path / "local" / name, tmp_path / "ray" / name, shallow=False)

@@ -1,0 +1,115 @@
+"""torchhand.fit on keypoints and masks; the first pose from the palm landmarks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchhand import load_model
+from torchhand.fitting import fit
+from torchhand.fitting.keypoints import (initial_from_keypoints, keypoint_observations,
+                                         palm_affine, rotation_from_affine)
+from torchhand.io.config import FitConfig
+from torchhand.synth.dataset import SynthSettings, dataset_motion
+from torchhand.synth import synthesize_motion
+from torchhand.synth.rotation import axis_angle_to_quat
+from torchhand.model.camera import quat_rotation_matrix
+
+
+def _data(name: str, B: int, T: int, seed: int = 0, noise: float = 1.0):
+    m = load_model(name)
+    g = torch.Generator().manual_seed(seed)
+    x = synthesize_motion(m, m.rough_shape().expand(B, -1), T, g, dataset_motion(SynthSettings()))
+    kp = m.keypoints_2d(x.reshape(B * T, -1)).reshape(B, T, -1, 2)
+    return m, x, kp + noise * torch.randn(kp.shape, generator=g, dtype=torch.float64)
+
+
+def test_rotation_from_affine_recovers_both_mirror_solutions():
+    g = torch.Generator().manual_seed(3)
+    aa = torch.randn(64, 3, generator=g, dtype=torch.float64) * 1.2
+    R = quat_rotation_matrix(axis_angle_to_quat(aa))  # unit quaternion: a rotation
+    s = 0.5 + torch.rand(64, generator=g, dtype=torch.float64)
+    s_hat, Rs = rotation_from_affine(s[:, None, None] * R[:, :2, :2])
+    torch.testing.assert_close(s_hat, s, rtol=1e-9, atol=0)
+    err = (Rs - R[:, None]).abs().flatten(2).amax(-1)  # (B, 2)
+    assert (err.amin(1) < 1e-7).all()
+    # the other solution projects the same and flips the depth of the palm axes
+    other = Rs[torch.arange(64), err.argmax(1)]
+    torch.testing.assert_close(other[:, :2, :2], R[:, :2, :2], rtol=0, atol=1e-9)
+    torch.testing.assert_close(other[:, 2, :2], -R[:, 2, :2], rtol=0, atol=1e-7)
+    torch.testing.assert_close(torch.linalg.det(Rs), torch.ones(64, 2, dtype=torch.float64))
+
+
+def test_palm_affine_is_exact_for_a_rigid_planar_palm():
+    # two_finger's wrist and finger bases lie in the palm plane: noise-free they fix M exactly
+    m, x, kp = _data("two_finger", 4, 1, noise=0.0)
+    M, t = palm_affine(m, kp[:, 0], torch.ones(kp.shape[:1] + kp.shape[2:3], dtype=torch.bool))
+    L = m.layout
+    R = quat_rotation_matrix(x[:, 0, L.q])  # |q|² R: the weak-perspective scale included
+    torch.testing.assert_close(M, R[:, :2, :2], rtol=0, atol=1e-9)
+    torch.testing.assert_close(t, x[:, 0, L.t], rtol=0, atol=1e-9)
+
+
+def test_first_pose_from_keypoints_lands_near_the_truth():
+    m, x, kp = _data("five_finger", 8, 1, seed=1)
+    vis = torch.ones(kp.shape[:-1], dtype=torch.bool)
+    y, v = keypoint_observations(m, kp, vis)
+    cfg = FitConfig().keypoints
+    _, _, start = initial_from_keypoints(m, kp[:, 0], vis[:, 0], y[:, 0], v[:, 0], cfg)
+    d = m.keypoints_2d(start) - kp[:, 0]
+    assert d.norm(dim=-1).mean() < 3.0  # px, against 1 px noise
+    L = m.layout
+    err = torch.rad2deg(start[:, L.theta] - x[:, 0, L.theta]).pow(2).mean().sqrt()
+    assert err < 15.0
+
+
+def test_keypoint_fit_tracks_pose_and_batches_bit_for_bit():
+    m, x, kp = _data("five_finger", 3, 30, seed=2)
+    out = fit(keypoints=kp, model=m, config=FitConfig(model="five_finger"))
+    L = m.layout
+    e = torch.remainder(out.mean[:, 10:, L.theta] - x[:, 10:, L.theta] + math.pi, 2 * math.pi) \
+        - math.pi
+    assert math.degrees(e.pow(2).mean().sqrt()) < 10.0
+    assert (out.keypoints - kp).norm(dim=-1)[:, 10:].mean() < 2.0
+    assert out.mean.shape == (3, 30, m.n) and out.flags.dtype == torch.uint8
+    assert torch.isfinite(out.std).all() and (out.std[:, :, L.shape] > 0).all()
+    for i in range(3):  # one at a time, and in another batch, gives the same bits
+        one = fit(keypoints=kp[i], model=m, config=FitConfig(model="five_finger"))
+        assert torch.equal(one.mean[0], out.mean[i]) and torch.equal(one.std[0], out.std[i])
+    two = fit(keypoints=kp[1:], model=m, config=FitConfig(model="five_finger"))
+    assert torch.equal(two.mean, out.mean[1:])
+
+
+def test_missing_keypoints_are_flagged_and_hidden_frames_predicted():
+    m, x, kp = _data("two_finger", 2, 12, seed=4)
+    kp = kp.clone()
+    kp[0, 5] = math.nan  # a frame with nothing seen
+    kp[1, 6, 3] = math.nan  # one keypoint missing
+    out = fit(keypoints=kp, model=m, config=FitConfig())
+    from torchhand.io.results import PARTIAL, UNOBSERVED
+    assert out.flags[0, 5] & UNOBSERVED and out.flags[1, 6] & PARTIAL
+    assert not (out.flags[0, 4] & (UNOBSERVED | PARTIAL))
+    assert torch.isfinite(out.mean).all()
+
+
+def test_fit_refuses_bad_input_naming_it():
+    m = load_model("five_finger")
+    with pytest.raises(ValueError, match="expected K = 21"):
+        fit(keypoints=np.zeros((5, 20, 2)), model=m)
+    with pytest.raises(ValueError, match="neither"):
+        fit(model=m)
+    with pytest.raises(Exception, match="keypoints"):
+        fit(keypoints=np.zeros((5, 21)), model=m)
+
+
+def test_mask_fit_runs_end_to_end_with_covariances():
+    from torchhand.synth import render_masks
+    m, x, _ = _data("two_finger", 2, 3, seed=5)
+    masks = render_masks(m, x, 120, 160, seed=0, scale=0.5)
+    out = fit(masks=masks, model=m, config=FitConfig(save_cov=True))
+    assert out.mean.shape == (2, 3, m.n) and out.cov.shape == (2, 3, m.n, m.n)
+    torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)
+    assert torch.isfinite(out.mean).all() and out.hypotheses.min() >= 1
