@@ -1,4 +1,5 @@
-"""The built wheel carries the bundled model files (a plain ``pip install`` must find them)."""
+"""The built wheel carries the bundled model and config files and every subpackage (a plain
+``pip install`` must find them)."""
 
 from __future__ import annotations
 
@@ -30,3 +31,8 @@ def test_wheel_contains_model_files(tmp_path: Path):
     for name in BUILTIN_MODELS:
         assert f"torchhand/configs/models/{name}.yaml" in names
     assert "torchhand/reference/numpy_hand.py" in names
+    for cfg in ("fit/keypoints", "fit/silhouettes", "experiments/paper", "experiments/silhouettes"):
+        assert f"torchhand/configs/{cfg}.yaml" in names
+    for mod in ("io/inputs", "io/config", "fitting/dataset", "fitting/engines", "data", "plots",
+                "cli/__main__"):
+        assert f"torchhand/{mod}.py" in names

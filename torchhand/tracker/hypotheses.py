@@ -214,7 +214,7 @@ class MultiHypothesisEKF:
         the number spawned."""
         B, H, n = hs.mean.shape
         dev = hs.mean.device
-        if self.parts.S == 0:
+        if self.parts.S == 0 or H == 1:  # with one slot a branch never outweighs its parent
             return hs, torch.zeros(B, dtype=torch.long, device=dev)
         br = self.branches(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n),
                            hs.active.reshape(B * H))
