@@ -265,7 +265,8 @@ class SilhouetteTracker:
             var = cfg.contour_std ** 2 * (1 + (d / (3 * cfg.contour_std)) ** 2)
             y_hat = d + (Hm @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
-                                            Hm, var, rows)
+                                            Hm, var, rows,
+                                            need_cov=it == cfg.contour_iterations - 1)
         ll = info.log_likelihood.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)

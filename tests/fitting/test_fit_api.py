@@ -113,3 +113,20 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     assert out.mean.shape == (2, 3, m.n) and out.cov.shape == (2, 3, m.n, m.n)
     torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)
     assert torch.isfinite(out.mean).all() and out.hypotheses.min() >= 1
+
+
+def test_filtering_only_the_keypoint_rows_equals_hiding_the_others():
+    from torchhand.tracker import ConstrainedEKF, initial_belief
+    m, x, kp = _data("five_finger", 3, 6, seed=6)
+    vis = torch.ones(kp.shape[:-1], dtype=torch.bool)
+    y, v = keypoint_observations(m, kp, vis)
+    cfg = FitConfig().keypoints
+    L = m.layout
+    mean0, cov0 = initial_belief(m, x[:, 0, L.pose].clone(), m.rough_shape(), cfg)
+    full = ConstrainedEKF(m, cfg).run(y, mean0, cov0, v)
+    sub = ConstrainedEKF(m, cfg, rows=torch.arange(2 * 21)).run(y, mean0, cov0, v)
+    torch.testing.assert_close(sub.mean, full.mean, rtol=0, atol=1e-9)
+    torch.testing.assert_close(sub.cov, full.cov, rtol=0, atol=1e-9)
+    torch.testing.assert_close(sub.log_likelihood, full.log_likelihood, rtol=1e-10, atol=1e-8)
+    with pytest.raises(ValueError, match="rows"):
+        ConstrainedEKF(m, cfg, rows=torch.tensor([0, 999]))

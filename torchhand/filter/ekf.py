@@ -145,9 +145,12 @@ def update(mean: Tensor, cov: Tensor, y: Tensor, h: BatchedFn, R: Tensor,
 
 
 def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor, R: Tensor,
-                 mask: Tensor | None, residual=None) -> tuple[Tensor, Tensor, UpdateInfo]:
+                 mask: Tensor | None, residual=None, need_cov: bool = True
+                 ) -> tuple[Tensor, Tensor | None, UpdateInfo]:
     """Trusting twin of :func:`update`: ``H`` (B, m, n) given; ``R`` (B, m, m), or (B, m) for a
-    diagonal R (then ``K R Kᵀ`` is ``(K r) Kᵀ`` and S's masking is elementwise)."""
+    diagonal R (then ``K R Kᵀ`` is ``(K r) Kᵀ`` and S's masking is elementwise).
+    ``need_cov=False`` skips the posterior covariance (None), e.g. for the inner iterations of an
+    iterated EKF, whose covariances are never used."""
     B, n = mean.shape
     m = y.shape[-1]
     obs = torch.isfinite(y) & torch.isfinite(y_hat) & torch.isfinite(H).all(-1)  # (B, m)
@@ -178,9 +181,11 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     Kt = torch.where(ok[:, None, None], Kt, torch.zeros_like(Kt))
     K = Kt.mT  # (B, n, m)
     x = mean + (K @ r.unsqueeze(-1)).squeeze(-1)  # (17)
-    IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
-    KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
-    P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
+    P = None
+    if need_cov:
+        IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
+        KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
+        P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
     z = (Li @ r.unsqueeze(-1)).squeeze(-1)  # (B, m)  whitened innovation, |z|² = rᵀ S⁻¹ r
     logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = -0.5 * ((z * z).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))

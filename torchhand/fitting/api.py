@@ -21,7 +21,7 @@ from ..io.results import PARTIAL, PRUNED, REJECTED, SPAWNED, UNOBSERVED
 from ..model.hand import HandModel, load_model
 from ..track import SilhouetteTracker
 from ..tracker.hypotheses import MultiHypothesisEKF
-from .keypoints import initial_from_keypoints, keypoint_observations
+from .keypoints import initial_from_keypoints, keypoint_observations, keypoint_rows
 
 __all__ = ["FitOutput", "fit"]
 
@@ -144,8 +144,8 @@ def _fit_keypoints(m: HandModel, kp: Tensor, vis: Tensor, cfg: FitConfig) -> Fit
     y, v = keypoint_observations(m, kp, vis)
     mean0, cov0, start0 = initial_from_keypoints(m, kp[:, 0], vis[:, 0], y[:, 0], v[:, 0],
                                                  cfg.keypoints)
-    track = MultiHypothesisEKF(m, cfg.keypoints).run(y, mean0, cov0, v, keep_cov=cfg.save_cov,
-                                                     start0=start0)
+    track = MultiHypothesisEKF(m, cfg.keypoints, keypoint_rows(m)).run(
+        y, mean0, cov0, v, keep_cov=cfg.save_cov, start0=start0)
     seen = vis.sum(-1)
     flags = _flags(track.spawned, track.rejected, track.pruned, seen == 0,
                    (seen > 0) & (seen < vis.shape[-1]))

@@ -23,7 +23,8 @@ from torch import Tensor
 from ..model.hand import HandModel
 from ..tracker import ConstrainedEKF, TrackerConfig, initial_belief
 
-__all__ = ["keypoint_observations", "initial_from_keypoints", "palm_affine", "rotation_from_affine"]
+__all__ = ["keypoint_observations", "keypoint_rows", "initial_from_keypoints", "palm_affine",
+           "rotation_from_affine"]
 
 
 def keypoint_observations(model: HandModel, keypoints: Tensor, visible: Tensor
@@ -43,6 +44,11 @@ def keypoint_observations(model: HandModel, keypoints: Tensor, visible: Tensor
     vis = torch.zeros(B, T, obs.n_components, dtype=torch.bool, device=keypoints.device)
     vis[..., :K] = visible
     return y, vis
+
+
+def keypoint_rows(model: HandModel) -> Tensor:
+    """(2K,) the observation rows keypoints fill (the others stay unobserved)."""
+    return torch.arange(2 * model.observation.n_points)
 
 
 def _palm_points(model: HandModel, dtype) -> tuple[list[int], Tensor]:
@@ -159,7 +165,8 @@ def initial_from_keypoints(model: HandModel, keypoints: Tensor, visible: Tensor,
     pose[..., L.theta] = lo + frac[:, None] * (hi - lo)
     shape = model.rough_shape().to(dtype)
     mean, cov = initial_belief(model, pose.reshape(B * S, -1), shape, config)
-    trial = ConstrainedEKF(model, replace(config, iterations=max(iterations, config.iterations)))
+    trial = ConstrainedEKF(model, replace(config, iterations=max(iterations, config.iterations)),
+                           keypoint_rows(model))
     rep = lambda v: v.unsqueeze(1).expand(B, S, *v.shape[1:]).reshape(B * S, *v.shape[1:])  # noqa: E731
     post, _, ll = trial.correct(mean, cov, rep(y0), rep(vis0))
     best = torch.nan_to_num(ll.reshape(B, S), nan=-math.inf).argmax(1)  # (B,)

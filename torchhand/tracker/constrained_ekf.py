@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..core import check_shape
-from ..filter.ekf import _predict_impl, _update_impl
+from ..core import check_shape, symmetrize
+from ..filter.ekf import _update_impl
 from ..filter.truncation import _truncate_impl
 from ..model.hand import HandModel
 from .config import TrackerConfig
@@ -88,11 +88,21 @@ class ConstrainedEKF:
     Args:
         model: the hand (layout, constraints, observation model).
         config: noise levels and truncation settings.
+        rows: (m',) indices of the observation rows this filter ever uses, or None for all.
+            Inputs that never fill some rows (keypoints alone leave every line unobserved)
+            run a smaller innovation; the result equals the full one with those rows hidden.
     """
 
-    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig()):
+    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig(),
+                 rows: Tensor | None = None):
         self.model, self.config = model, config
         self._consts: dict = {}
+        m = model.observation.m
+        self.rows = None if rows is None else torch.as_tensor(rows, dtype=torch.long)
+        if self.rows is not None and (self.rows.dim() != 1 or not len(self.rows)
+                                      or self.rows.min() < 0 or self.rows.max() >= m):
+            raise ValueError(f"rows: expected a non-empty 1-d index into the {m} observation "
+                             f"rows, got {rows!r}")
 
     def _tensors(self, like: Tensor):
         key = (like.dtype, like.device)
@@ -108,12 +118,21 @@ class ConstrainedEKF:
 
     def predict(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
         """The motion model (eqs. 3, 5): ``(B, n), (B, n, n)`` -> the prediction."""
-        F, Q, *_ = self._tensors(mean)
+        _, Q, *_ = self._tensors(mean)
         B = mean.shape[0]
         Qb = Q.expand(B, -1, -1).clone()
-        qs = self.model.layout.q
-        Qb[:, qs, qs] = quaternion_noise(mean[:, qs], self.config)
-        return _predict_impl(mean, cov, F.expand(B, -1, -1), Qb)
+        L = self.model.layout
+        Qb[:, L.q, L.q] = quaternion_noise(mean[:, L.q], self.config)
+        # F = I + (θ ← θ̇) is a 0/1 matrix: F x and F P Fᵀ as row and column additions, O(n²)
+        # instead of two dense n³ products (the same sums, so the same numbers)
+        th, dth = L.theta, L.dtheta
+        x = mean.clone()
+        x[:, th] = mean[:, th] + mean[:, dth]
+        FP = cov.clone()
+        FP[:, th] = cov[:, th] + cov[:, dth]
+        P = FP.clone()
+        P[:, :, th] = FP[:, :, th] + FP[:, :, dth]
+        return x, symmetrize(P + Qb)
 
     def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
                 noise_var: Tensor | None = None, start: Tensor | None = None
@@ -139,6 +158,13 @@ class ConstrainedEKF:
             mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
                                        lower.expand(B, -1), self.config.skip_above)
         obs = self.model.observation
+        sel = self.rows
+        residual = obs.residual
+        if sel is not None:
+            y, R = y[:, sel], R[:, sel]
+            ang = obs.angle_rows[sel]
+            residual = lambda a, b: torch.where(ang.to(a.device), torch.atan2(  # noqa: E731
+                torch.sin(a - b), torch.cos(a - b)), a - b)  # line angles wrapped as obs.residual
         prior_mean, prior_cov, x_lin = mean, cov, mean if start is None else start.to(mean)
         for it in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
             y_hat, H, ell = obs.value_and_jacobian(x_lin)
@@ -147,10 +173,15 @@ class ConstrainedEKF:
                 if visible is not None:
                     use = use & visible
                 rows = obs.rows(use)
+                if sel is not None:
+                    rows = rows[:, sel]
+            if sel is not None:
+                y_hat, H = y_hat[:, sel], H[:, sel]
             # h linearised at x_lin, evaluated at the prior mean: h(x_lin) + H (x̄ - x_lin)
             y_lin = y_hat + (H @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
+            last = it == self.config.iterations - 1  # inner iterations move the mean only
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H, R, rows,
-                                            obs.residual)
+                                            residual, need_cov=last)
         return x_lin, cov, info.log_likelihood
 
     def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,

@@ -111,11 +111,13 @@ class MultiHypothesisEKF:
         model: the hand.
         config: tracker settings; ``hypotheses`` is the capacity H, ``ambiguity_below``,
             ``reject_below``, ``merge_distance`` and ``prune_weight`` steer the set.
+        rows: the observation rows ever used (see :class:`ConstrainedEKF`), or None for all.
     """
 
-    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig()):
+    def __init__(self, model: HandModel, config: TrackerConfig = TrackerConfig(),
+                 rows: Tensor | None = None):
         self.model, self.config = model, config
-        self.ekf = ConstrainedEKF(model, config)
+        self.ekf = ConstrainedEKF(model, config, rows)
         self.parts = MirrorParts(model)
 
     @property
