@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from torchhand.cli import main
 from torchhand.data import FitResults
@@ -207,8 +208,14 @@ def test_ray_engine_gives_the_same_files_as_local(tmp_path, keypoint_set):
     pytest.importorskip("ray")
     from torchhand.fitting.dataset import fit_dataset
     from torchhand.io.config import FitConfig
-    cfg = FitConfig(model="five_finger", batch=2)
-    fit_dataset([keypoint_set], tmp_path / "local", cfg)
+    # one torch thread per fit in both (a Ray task's default): BLAS's batched triangular solves
+    # split work by thread count, which would move the last bits
+    cfg = FitConfig(model="five_finger", batch=2, threads=1)
+    threads = torch.get_num_threads()
+    try:
+        fit_dataset([keypoint_set], tmp_path / "local", cfg)
+    finally:
+        torch.set_num_threads(threads)
     s = fit_dataset([keypoint_set], tmp_path / "ray", cfg, engine="ray", workers=2)
     assert s["done"] == 5 and s["failed"] == 0
     for name in _npz_files(tmp_path / "local"):

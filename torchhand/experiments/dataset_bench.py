@@ -8,25 +8,28 @@ A synthetic keypoint data set is written once (not timed). Then, on the same dat
 * ``ray``   the same with ``--engine ray`` on a local cluster of ``workers`` CPUs (the cluster
   start is timed apart: ``ray_start_s``).
 
-``overhead_vs_bare_filter = local time / bare time - 1``. The Ray results are compared file for
-file (bytes) with the local ones.
+``overhead_vs_bare_filter = local time / bare time - 1``. The Ray results are compared for the first
+chunk with a local refit at the same thread count (``ray_identical_to_local``, bit for bit),
+and over all files with the local run (``ray_max_abs_diff_vs_local``: a Ray task runs one
+torch thread, the local run two, and BLAS rounds batched triangular solves by thread count).
 """
 
 from __future__ import annotations
 
-import filecmp
 import statistics
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from ..fitting.api import fit
-from ..fitting.dataset import plan_chunks
+from ..fitting.dataset import fit_chunk, plan_chunks
 from ..io.config import FitConfig
 from ..io.inputs import discover
+from ..io.results import load_result
 from ..synth.dataset import SynthSettings, write_synthetic_dataset
 
 __all__ = ["DatasetBench", "run_dataset_bench"]
@@ -44,11 +47,17 @@ class DatasetBench:
     seed: int = 0
 
 
-def _same_files(a: Path, b: Path) -> bool:
+def _max_diff(a: Path, b: Path) -> float:
+    """Largest |difference| of ``mean`` over the result files of two folders."""
     names = sorted(p.name for p in a.glob("*.npz"))
     if names != sorted(p.name for p in b.glob("*.npz")):
-        return False
-    return all(filecmp.cmp(a / n, b / n, shallow=False) for n in names)
+        return float("inf")
+    return max(float(np.abs(load_result(a / n)["mean"] - load_result(b / n)["mean"]).max())
+               for n in names)
+
+
+def _same_arrays(x: dict, y: dict) -> bool:
+    return x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
 
 
 def run_dataset_bench(b: DatasetBench = DatasetBench(), progress=None) -> dict:
@@ -108,7 +117,17 @@ def run_dataset_bench(b: DatasetBench = DatasetBench(), progress=None) -> dict:
             finally:
                 _ray.shutdown()
             res["ray_seq_per_s"] = b.sequences / statistics.median(ray)
-            res["ray_identical_to_local"] = _same_files(tmp / "local0", tmp / "ray0")
+            res["ray_max_abs_diff_vs_local"] = _max_diff(tmp / "local0", tmp / "ray0")
+            # bit for bit at the same thread count: refit the first chunk here with one
+            # thread, as a Ray task runs, and compare it with the Ray files
+            threads = torch.get_num_threads()
+            try:
+                first = fit_chunk(chunks[0], replace(cfg, threads=1))
+            finally:
+                torch.set_num_threads(threads)
+            res["ray_identical_to_local"] = all(
+                _same_arrays(r.arrays, load_result(tmp / "ray0" / f"{r.name}.npz"))
+                for r in first)
             res["rows"]["ray_s"] = ray
     res["settings"] = {**asdict(b), "batch": batch}
     return res

@@ -7,7 +7,8 @@ arguments skips every sequence whose file exists, so an interrupted fit (Ctrl-C,
 nothing finished. A sequence that cannot be read or fitted is recorded as failed in the
 summary with a one-line reason; the others go on. Results do not depend on how sequences are
 chunked (:func:`torchhand.fitting.fit` keeps a sequence's numbers independent of its batch), so
-a resumed or sharded fit writes the same files as an uninterrupted one.
+a resumed or sharded fit writes the same files as an uninterrupted one (bit for bit at the same
+torch thread count; other thread counts move the last bits only).
 """
 
 from __future__ import annotations

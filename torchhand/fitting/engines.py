@@ -1,7 +1,9 @@
 """Where the chunks of a data-set fit run: this process, or a Ray cluster.
 
 Both run the same :func:`~torchhand.fitting.dataset.fit_chunk` on the same chunks, so they write
-the same files. Ray is optional (``pip install "torchhand[ray]"``); its tasks each take one CPU
+the same files — bit for bit when both run torch with the same number of threads (``threads``;
+a Ray task uses one unless the config says otherwise): BLAS splits batched triangular solves by
+thread, which moves the last bits (about 1e-11 px). Ray is optional (``pip install "torchhand[ray]"``); its tasks each take one CPU
 and return their results to the driver, which alone writes files — a worker needs no shared
 file system for the output, only read access to the inputs.
 """
