@@ -267,6 +267,7 @@ class SilhouetteTracker:
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
                                             Hm, var, rows,
                                             need_cov=it == cfg.contour_iterations - 1)
+            x_lin = self.filter.ekf.retract(prior_mean, x_lin)
         ll = info.log_likelihood.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)

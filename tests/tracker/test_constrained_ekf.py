@@ -149,8 +149,14 @@ def test_step_equals_public_filter_functions(model, truncate_on):
     ell = obs.segment_lengths(m_)
     usable = torch.cat([torch.ones(B, obs.n_points, dtype=torch.bool), ell >= cfg.min_line_px], -1)
     rows = obs.rows(usable & vis)
+    q0 = m_[:, L.q]
     m_, P_, info = update(m_, P_, y, obs, noise_matrix(model, cfg), mask=rows,
                           jacobian=obs.jacobian, residual=obs.residual, return_info=True)
+    # the tracker keeps the rotation part of the quaternion step off the scale |q|²
+    q1 = m_[:, L.q]
+    norm = q0.norm(dim=-1) + ((q1 - q0) * q0).sum(-1) / q0.norm(dim=-1)
+    m_ = m_.clone()
+    m_[:, L.q] = q1 / q1.norm(dim=-1, keepdim=True) * norm[:, None]
     assert_close(got_mean, m_, rtol=1e-9, atol=1e-9)
     assert_close(got_cov, P_, rtol=1e-9, atol=1e-9)
     assert_close(got_ll, info.log_likelihood, rtol=1e-9, atol=1e-9)
@@ -290,3 +296,23 @@ def test_run_rejects_wrong_shapes(model):
         ekf.run(b.y, mean0, cov0, b.visible[..., :-1])
     with pytest.raises(ValueError, match="mean0"):
         ekf.run(b.y, mean0[:1], cov0)
+
+
+def test_quaternion_retraction_keeps_rotations_off_the_scale():
+    from torchhand.tracker.process import retract_quaternion
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(64, 4, generator=g, dtype=F64)
+    d = 0.05 * torch.randn(64, 4, generator=g, dtype=F64)
+    u = q / q.norm(dim=-1, keepdim=True)
+    tangent = d - (d * u).sum(-1, keepdim=True) * u
+    # a tangential step (a rotation) leaves |q|, i.e. the scale, as it was
+    r = retract_quaternion(q, q + tangent)
+    assert_close(r.norm(dim=-1), q.norm(dim=-1), rtol=1e-12, atol=0)
+    assert_close(r / r.norm(dim=-1, keepdim=True), (q + tangent) / (q + tangent).norm(
+        dim=-1, keepdim=True), rtol=0, atol=1e-12)
+    # a radial step (a change of scale) is kept exactly
+    radial = 0.1 * u
+    assert_close(retract_quaternion(q, q + radial), q + radial, rtol=1e-12, atol=1e-12)
+    # and a general step agrees with the linear one to first order: the gap shrinks as |d|²
+    gaps = [(retract_quaternion(q, q + s * d) - (q + s * d)).norm(dim=-1).max() for s in (1, 0.1)]
+    assert 80 < gaps[0] / gaps[1] < 120

@@ -22,7 +22,7 @@ from ..filter.ekf import _update_impl
 from ..filter.truncation import _truncate_impl
 from ..model.hand import HandModel
 from .config import TrackerConfig
-from .process import process_noise, quaternion_noise, transition_matrix
+from .process import process_noise, quaternion_noise, retract_quaternion, transition_matrix
 
 __all__ = ["ConstrainedEKF", "Track", "initial_belief"]
 
@@ -182,7 +182,16 @@ class ConstrainedEKF:
             last = it == self.config.iterations - 1  # inner iterations move the mean only
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H, R, rows,
                                             residual, need_cov=last)
+            x_lin = self.retract(prior_mean, x_lin)
         return x_lin, cov, info.log_likelihood
+
+    def retract(self, prior: Tensor, post: Tensor) -> Tensor:
+        """``post (B, n)`` with its quaternion's rotation step kept off the scale
+        (:func:`retract_quaternion`)."""
+        qs = self.model.layout.q
+        out = post.clone()
+        out[:, qs] = retract_quaternion(prior[:, qs], post[:, qs])
+        return out
 
     def step(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
              predict: bool = True) -> tuple[Tensor, Tensor, Tensor]:

@@ -14,7 +14,7 @@ from torch import Tensor
 from ..model.layout import ParameterLayout
 from .config import TrackerConfig
 
-__all__ = ["transition_matrix", "process_noise", "quaternion_noise"]
+__all__ = ["transition_matrix", "process_noise", "quaternion_noise", "retract_quaternion"]
 
 
 def transition_matrix(layout: ParameterLayout, dtype=torch.float32, device=None) -> Tensor:
@@ -57,3 +57,22 @@ def quaternion_noise(q: Tensor, cfg: TrackerConfig) -> Tensor:
     tangent = torch.eye(4, dtype=q.dtype, device=q.device) - radial
     rot = math.radians(cfg.rotation_std_deg)
     return qq * (0.25 * rot**2 * tangent + 0.25 * cfg.scale_std**2 * radial)
+
+
+def retract_quaternion(q_prior: Tensor, q_post: Tensor) -> Tensor:
+    """Bring a linear update of the unnormalised quaternion back onto its scale.
+
+    ``|q|²`` is the weak-perspective scale. A linear (Kalman) step ``q + δ`` with ``δ`` tangent
+    to ``q`` is a rotation, yet it also grows ``|q|`` to ``sqrt(|q|² + |δ|²)``: over many frames
+    of rotation corrections the scale creeps up and the link lengths shrink to match (about
+    0.3 % per frame at a few degrees of correction). Only the radial part of the step,
+    ``δ·q/|q|``, is a change of scale; the result keeps the direction of ``q + δ`` with the norm
+    ``|q| + δ·q/|q|``. It agrees with the linear step to first order, so the covariance stands.
+
+    Args:
+        q_prior: (B, 4) before the update; q_post: (B, 4) after it.
+    """
+    n0 = q_prior.norm(dim=-1, keepdim=True)
+    radial = ((q_post - q_prior) * q_prior).sum(-1, keepdim=True) / n0
+    n1 = q_post.norm(dim=-1, keepdim=True)
+    return q_post * ((n0 + radial).clamp(min=1e-3 * n0) / n1.clamp(min=1e-12))
