@@ -220,3 +220,15 @@ def test_ray_engine_gives_the_same_files_as_local(tmp_path, keypoint_set):
     assert s["done"] == 5 and s["failed"] == 0
     for name in _npz_files(tmp_path / "local"):
         assert filecmp.cmp(tmp_path / "local" / name, tmp_path / "ray" / name, shallow=False)
+
+
+def test_bench_and_help(tmp_path, capsys):
+    rc, so, se = _run(capsys, "bench", "--sequences", "4", "--frames", "8", "--json",
+                      str(tmp_path / "b.json"), "--quiet")
+    assert rc == 0, se
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["local_seq_per_s"] > 0 and b["bare_filter_seq_per_s"] > 0
+    assert b["overhead_vs_bare_filter"] > -1 and b["ray_seq_per_s"] is None
+    for cmd in ("demo", "synth", "fit", "eval", "plot", "bench"):
+        rc, so, se = _run(capsys, cmd, "--help")
+        assert rc == 0 and "--quiet" in so, cmd

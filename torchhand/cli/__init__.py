@@ -19,6 +19,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """The command's whole docstring as its description; defaults shown where they say
+    something (not None, False or empty, and not already in the text)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import bench, demo, evaluate, fit, plot, synth
 
@@ -28,8 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, mod in (("demo", demo), ("synth", synth), ("fit", fit), ("eval", evaluate),
                       ("plot", plot), ("bench", bench)):
-        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__.split("\n\n")[0],
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__.strip(),
+                           formatter_class=_Help)
         mod.add_arguments(p)
         p.set_defaults(func=mod.run)
     return ap

@@ -1,6 +1,6 @@
 """Data-set fitting speed: a synthetic keypoint data set fitted end to end (load, fit, write)
 through the command line, against the bare batched fit of the same data in memory, and with
-``--ray`` also on a local Ray cluster.
+`--ray` also on a local Ray cluster.
 """
 
 from __future__ import annotations

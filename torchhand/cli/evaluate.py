@@ -1,7 +1,7 @@
 """Metrics of a fit against a synthetic data set's ground truth, and an error report.
 
 Prints the data-set metrics (joint RMSE, personalised-shape error and its ±2σ coverage,
-keypoint error), writes ``DIR/eval.json`` (and ``--json``) and ``DIR/eval_report.png``
+keypoint error), writes `DIR/eval.json` (and `--json`) and `DIR/eval_report.png`
 (error histograms).
 """
 

@@ -1,8 +1,8 @@
 """Fit pose and individual shape to every sequence of the inputs.
 
-INPUT is a video file, a folder of PNG masks, an ``.npz`` (``masks (T, H, W)`` and/or
-``keypoints (T, K, 2)`` with ``visible (T, K)``) or a data-set folder of such files. Results go
-to ``OUT/<name>.npz`` per sequence, ``OUT/summary.json`` and ``OUT/config.yaml`` (the resolved
+INPUT is a video file, a folder of PNG masks, an `.npz` (`masks (T, H, W)` and/or
+`keypoints (T, K, 2)` with `visible (T, K)`) or a data-set folder of such files. Results go
+to `OUT/<name>.npz` per sequence, `OUT/summary.json` and `OUT/config.yaml` (the resolved
 config). Run again with the same arguments, a fit resumes: finished sequences are skipped.
 """
 
@@ -44,7 +44,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 
 def resolve_config(args: argparse.Namespace) -> FitConfig:
-    """The config file, then ``--set`` overrides, then the dedicated options."""
+    """The config file, then `--set` overrides, then the dedicated options."""
     overrides = dict(parse_override(s) for s in args.set)
     for field, v in (("model", args.model), ("batch", args.batch), ("threads", args.threads)):
         if v is not None:

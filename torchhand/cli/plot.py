@@ -1,8 +1,8 @@
 """Plots of a fitted sequence: parameters over time with ±2σ bands (truth dashed when given)
 and the fitted model drawn over the input silhouettes as a PNG strip or an MP4.
 
-Without ``--out``, writes ``DIR/plots/<sequence>.png`` and ``DIR/plots/<sequence>_params.png``.
-The silhouettes come from ``--truth`` or, failing that, from the sequence's input file.
+Without `--out`, writes `DIR/plots/<sequence>.png` and `DIR/plots/<sequence>_params.png`.
+The silhouettes come from `--truth` or, failing that, from the sequence's input file.
 """
 
 from __future__ import annotations

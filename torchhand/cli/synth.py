@@ -1,8 +1,8 @@
 """Write a synthetic data set with ground truth (keypoints; masks with --masks).
 
-Each sequence is an ``OUT/<name>.npz`` with ``keypoints (T, K, 2)`` (noisy), ``visible
-(T, K)``, optionally ``masks (T, H, W)``, and the truth ``truth_mean (T, n)``, ``truth_names``,
-``truth_keypoints``; ``OUT/dataset.json`` lists the sequences.
+Each sequence is an `OUT/<name>.npz` with `keypoints (T, K, 2)` (noisy), `visible
+(T, K)`, optionally `masks (T, H, W)`, and the truth `truth_mean (T, n)`, `truth_names`,
+`truth_keypoints`; `OUT/dataset.json` lists the sequences.
 """
 
 from __future__ import annotations
