@@ -15,7 +15,8 @@ sequences) with the float64 NumPy reference model (``NumpyHand.h_and_H``: analyt
 in one pass), the same F, Q (process noise + the q-dependent quaternion block) and R. It has no
 truncation. Hidden components (not visible, or a line shorter than ``min_line_px`` at the
 prediction, as the tracker decides) are *dropped*: z, h, H and R are reduced to the used rows.
-Before anything is timed, a float64 torchhand step without truncation is checked against the
+After each update both bring the quaternion's rotation step back onto the scale (the tracker's
+retraction, re-derived in NumPy for the peer). Before anything is timed, a float64 torchhand step without truncation is checked against the
 peer on 8 sequences (means to 1e-6): the peer does the same work, or the script aborts.
 
 The machine is shared and noisy: every figure is a median of repeats measured in this run, and
@@ -269,6 +270,13 @@ def hypotheses_row(model, cfg: TrackerConfig, belief, target_s: float, repeats: 
 
 
 # ------------------------------------------------------------------------------ filterpy peer
+def retract_quaternion_np(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """The tracker's quaternion retraction after an update (its rotation step kept off the
+    scale), re-derived in NumPy: direction of q1, norm |q0| + (q1 - q0)·q0/|q0|."""
+    n0 = np.linalg.norm(q0)
+    return q1 / np.linalg.norm(q1) * (n0 + (q1 - q0) @ q0 / n0)
+
+
 def quaternion_noise_np(q: np.ndarray, cfg: TrackerConfig) -> np.ndarray:
     """NumPy twin of :func:`torchhand.tracker.process.quaternion_noise` for one q (4,)."""
     qq = float(q @ q)
@@ -358,6 +366,11 @@ class FilterpyPeer:
         use = self.visible[i].copy()
         use[self.n_points:] &= self._line_lengths(f.x, h) >= self.min_line
         z = self.y[i]
+        q0 = f.x[self.qs].copy()
+        self._update(i, f, z, h, H, use)
+        f.x[self.qs] = retract_quaternion_np(q0, f.x[self.qs])
+
+    def _update(self, i, f, z, h, H, use):
         if use.all():
             f.update(z, lambda x: H, lambda x: h, self.R, residual=self.nh.residual)
             return
