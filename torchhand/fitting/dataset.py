@@ -77,13 +77,14 @@ def _pad_masks(seqs: list[Sequence]) -> np.ndarray:
     return out
 
 
-def _fit_group(seqs: list[Sequence], config: FitConfig, model) -> list[SequenceResult]:
+def _fit_group(seqs: list[Sequence], config: FitConfig, model, progress=None
+               ) -> list[SequenceResult]:
     t0 = time.perf_counter()
     if seqs[0].keypoints is not None:
         kp, vis = _pad_keypoints(seqs)
         out = fit(keypoints=kp, visible=vis, model=model, config=config)
     else:
-        out = fit(masks=_pad_masks(seqs), model=model, config=config)
+        out = fit(masks=_pad_masks(seqs), model=model, config=config, progress=progress)
     dt = (time.perf_counter() - t0) / len(seqs)
     res = []
     for i, s in enumerate(seqs):
@@ -96,8 +97,11 @@ def _fit_group(seqs: list[Sequence], config: FitConfig, model) -> list[SequenceR
     return res
 
 
-def fit_chunk(sources: list[SequenceSource], config: FitConfig) -> list[SequenceResult]:
+def fit_chunk(sources: list[SequenceSource], config: FitConfig, progress=None
+              ) -> list[SequenceResult]:
     """Load and fit one chunk (the unit of work of every engine), in ``sources`` order.
+
+    ``progress``: optional ``(t, T)`` callback per frame of the mask pipeline (a long chunk).
 
     Keypoint sequences are fitted together, mask sequences together per frame size; a group
     whose batched fit raises is fitted one sequence at a time, so one bad sequence fails alone.
@@ -120,7 +124,7 @@ def fit_chunk(sources: list[SequenceSource], config: FitConfig) -> list[Sequence
             results[src.name] = SequenceResult(src.name, str(src.path), error=_one_line(e))
     for seqs in groups.values():
         try:
-            for r in _fit_group(seqs, config, model):
+            for r in _fit_group(seqs, config, model, progress):
                 results[r.name] = r
         except Exception:  # noqa: BLE001 — find the sequence that breaks the batch
             for s in seqs:
@@ -147,6 +151,11 @@ class _Progress:
             from tqdm import tqdm
             self.bar = tqdm(total=self.total, unit="seq", dynamic_ncols=True, smoothing=0.1)
 
+    def frame(self, t: int, T: int):
+        """Within a chunk of the mask pipeline: which frame it is on."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"chunk at frame {t}/{T}")
+
     def update(self, results: list[SequenceResult]):
         self.frames += sum(r.frames for r in results)
         if self.bar is not None:
@@ -159,6 +168,17 @@ class _Progress:
     def close(self):
         if self.bar is not None:
             self.bar.close()
+
+
+def _reconcile(out: Path, summary: dict, sources: list[SequenceSource]) -> set[str]:
+    """Mark every sequence whose result file exists as done (a file is complete: writes are
+    atomic), even where the summary missed it (a kill between the two writes); returns them."""
+    done = {s.name for s in sources if (out / f"{s.name}.npz").exists()}
+    for s in sources:
+        entry = summary["sequences"].get(s.name, {})
+        if s.name in done and entry.get("status") != "done":
+            summary["sequences"][s.name] = {"status": "done", "source": str(s.path)}
+    return done
 
 
 def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig | None = None,
@@ -198,17 +218,14 @@ def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig
     dump_config(cfg, out / "config.yaml")
     summary.update({"format": 1, "model": load_model(cfg.model).name, "config_hash": h})
     summary.setdefault("sequences", {})
-    done = {s.name for s in sources if (out / f"{s.name}.npz").exists()}
-    for name in done:  # a file is complete (atomic), even if the summary missed it
-        entry = summary["sequences"].get(name, {})
-        if entry.get("status") != "done":
-            summary["sequences"][name] = {"status": "done", "source": entry.get("source", "")}
+    done = _reconcile(out, summary, sources)
     chunks = [[s for s in c if s.name not in done] for c in plan_chunks(sources, cfg.batch)]
     chunks = [c for c in chunks if c]
     write_summary(out, summary)
     bar = _Progress(sum(map(len, chunks)), quiet)
     try:
-        for results in run_chunks(chunks, cfg, engine=engine, address=address, workers=workers):
+        for results in run_chunks(chunks, cfg, engine=engine, address=address, workers=workers,
+                                  progress=bar.frame):
             for r in results:
                 if r.arrays is not None:
                     save_npz(out / f"{r.name}.npz", **r.arrays)
@@ -222,7 +239,9 @@ def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig
             bar.update(results)
             if on_chunk:
                 on_chunk(results)
-    finally:
+    finally:  # interrupted too: the summary lists every file written so far
+        _reconcile(out, summary, sources)
+        write_summary(out, summary)
         bar.close()
     summary = read_summary(out)
     summary["wall_s"] = time.perf_counter() - bar.t0

@@ -18,13 +18,15 @@ __all__ = ["run_chunks"]
 
 
 def run_chunks(chunks: list, config: FitConfig, *, engine: str = "local",
-               address: str | None = None, workers: int | None = None) -> Iterator[list]:
-    """Yield each chunk's results (in completion order for Ray)."""
+               address: str | None = None, workers: int | None = None,
+               progress=None) -> Iterator[list]:
+    """Yield each chunk's results (in completion order for Ray). ``progress(t, T)``: frames
+    within a local chunk (Ray tasks report per chunk)."""
     from .dataset import fit_chunk
 
     if engine == "local":
         for c in chunks:
-            yield fit_chunk(c, config)
+            yield fit_chunk(c, config, progress)
     elif engine == "ray":
         yield from _run_ray(chunks, config, address, workers)
     else:
