@@ -212,10 +212,8 @@ def test_ray_engine_gives_the_same_files_as_local(tmp_path, keypoint_set):
     # split work by thread count, which would move the last bits
     cfg = FitConfig(model="five_finger", batch=2, threads=1)
     threads = torch.get_num_threads()
-    try:
-        fit_dataset([keypoint_set], tmp_path / "local", cfg)
-    finally:
-        torch.set_num_threads(threads)
+    fit_dataset([keypoint_set], tmp_path / "local", cfg)
+    assert torch.get_num_threads() == threads  # the caller's setting is left alone
     s = fit_dataset([keypoint_set], tmp_path / "ray", cfg, engine="ray", workers=2)
     assert s["done"] == 5 and s["failed"] == 0
     for name in _npz_files(tmp_path / "local"):

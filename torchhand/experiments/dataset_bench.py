@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..fitting.api import fit
 from ..fitting.dataset import fit_chunk, plan_chunks
@@ -120,11 +119,7 @@ def run_dataset_bench(b: DatasetBench = DatasetBench(), progress=None) -> dict:
             res["ray_max_abs_diff_vs_local"] = _max_diff(tmp / "local0", tmp / "ray0")
             # bit for bit at the same thread count: refit the first chunk here with one
             # thread, as a Ray task runs, and compare it with the Ray files
-            threads = torch.get_num_threads()
-            try:
-                first = fit_chunk(chunks[0], replace(cfg, threads=1))
-            finally:
-                torch.set_num_threads(threads)
+            first = fit_chunk(chunks[0], replace(cfg, threads=1))
             res["ray_identical_to_local"] = all(
                 _same_arrays(r.arrays, load_result(tmp / "ray0" / f"{r.name}.npz"))
                 for r in first)

@@ -106,8 +106,17 @@ def fit_chunk(sources: list[SequenceSource], config: FitConfig, progress=None
     Keypoint sequences are fitted together, mask sequences together per frame size; a group
     whose batched fit raises is fitted one sequence at a time, so one bad sequence fails alone.
     """
+    threads = torch.get_num_threads()
     if config.threads:
         torch.set_num_threads(config.threads)
+    try:
+        return _fit_chunk(sources, config, progress)
+    finally:  # the caller's thread count is its own
+        torch.set_num_threads(threads)
+
+
+def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
+               ) -> list[SequenceResult]:
     model = load_model(config.model)
     K = len(model.keypoint_names)
     results: dict[str, SequenceResult] = {}
