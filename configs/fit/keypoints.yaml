@@ -19,6 +19,9 @@ threads: 0
 
 # also write each frame's full covariance cov (T, n, n) into the result files.
 save_cov: false
+# which input of a sequence to fit: "auto" (keypoints where a file has them, else its masks),
+# "keypoints" or "masks" (a file without it fails).
+use: auto
 
 # the filter for keypoint input (noise levels, thresholds, hypothesis capacity; 1: one EKF per
 # sequence).

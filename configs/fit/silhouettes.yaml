@@ -21,6 +21,9 @@ threads: 0
 
 # also write each frame's full covariance cov (T, n, n) into the result files.
 save_cov: false
+# which input of a sequence to fit: "auto" (keypoints where a file has them, else its masks),
+# "keypoints" or "masks" (a file without it fails).
+use: auto
 
 # settings of the silhouette pipeline: features, coarse search (coarse.candidates), observations
 # and its own tracker (tracker.hypotheses).

@@ -102,6 +102,17 @@ def test_masks_from_png_folder_and_video(tmp_path, capsys):
         r = load_result(out / f"{name}.npz")
         assert r["mean"].shape[0] == 3 and r["cov"].shape == (3,) + r["mean"].shape[1:] * 2
         assert np.isfinite(r["mean"]).all()
+    # a file with both inputs: --use picks the masks; a keypoint-only file then fails alone
+    both = tmp_path / "both"
+    both.mkdir()
+    (both / "seq.npz").write_bytes((d / "seq_00000.npz").read_bytes())
+    np.savez(both / "kp_only.npz", keypoints=np.load(d / "seq_00000.npz")["keypoints"])
+    rc, so, se = _run(capsys, "fit", str(both), "--out", str(tmp_path / "fit_both"), "--use",
+                      "masks", "--quiet", *FAST)
+    assert rc == 1 and "no masks" in se
+    s = json.loads((tmp_path / "fit_both" / "summary.json").read_text())
+    assert s["sequences"]["seq"]["status"] == "done" and "use: masks" in (
+        tmp_path / "fit_both" / "config.yaml").read_text()
     rc, so, se = _run(capsys, "plot", str(out), "--sequence", "clip_png", "--out",
                       str(tmp_path / "clip.mp4"), "--quiet")
     assert rc == 0, se

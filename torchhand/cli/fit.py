@@ -40,13 +40,16 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     "(overrides the config's)")
     ap.add_argument("--save-cov", action="store_true", help="also store each frame's full "
                     "covariance")
+    ap.add_argument("--use", choices=["auto", "keypoints", "masks"], default=None,
+                    help="which input to fit where a file has both (default auto: keypoints)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def resolve_config(args: argparse.Namespace) -> FitConfig:
     """The config file, then `--set` overrides, then the dedicated options."""
     overrides = dict(parse_override(s) for s in args.set)
-    for field, v in (("model", args.model), ("batch", args.batch), ("threads", args.threads)):
+    for field, v in (("model", args.model), ("batch", args.batch), ("threads", args.threads),
+                     ("use", args.use)):
         if v is not None:
             overrides[field] = v
     if args.save_cov:

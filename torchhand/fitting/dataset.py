@@ -77,6 +77,20 @@ def _pad_masks(seqs: list[Sequence]) -> np.ndarray:
     return out
 
 
+def _select(seq: Sequence, use: str) -> Sequence:
+    """The input of ``seq`` to fit (``FitConfig.use``)."""
+    if use == "masks":
+        if seq.masks is None:
+            raise InputError(f"{seq.source}: no masks (expected masks (T, H, W) with use=masks)")
+        seq.keypoints = seq.visible = None
+    elif use == "keypoints":
+        if seq.keypoints is None:
+            raise InputError(f"{seq.source}: no keypoints (expected keypoints (T, K, 2) with "
+                             f"use=keypoints)")
+        seq.masks = None
+    return seq
+
+
 def _fit_group(seqs: list[Sequence], config: FitConfig, model, progress=None
                ) -> list[SequenceResult]:
     t0 = time.perf_counter()
@@ -123,7 +137,7 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
     groups: dict[tuple, list[Sequence]] = {}
     for src in sources:
         try:
-            seq = src.load()
+            seq = _select(src.load(), config.use)
             if seq.keypoints is not None and seq.keypoints.shape[1] != K:
                 raise InputError(f"{src.path}: keypoints has {seq.keypoints.shape[1]} per frame; "
                                  f"expected {K} for model {model.name!r}")

@@ -74,6 +74,9 @@ class FitConfig:
     """torch threads per worker (0: leave torch's default)."""
     save_cov: bool = False
     """also write each frame's full covariance ``cov (T, n, n)`` into the result files."""
+    use: str = "auto"
+    """which input of a sequence to fit: ``"auto"`` (keypoints where a file has them, else its
+    masks), ``"keypoints"`` or ``"masks"`` (a file without it fails)."""
     keypoints: TrackerConfig = field(default_factory=_keypoint_tracker)
     """settings of the filter for keypoint input: noise levels, thresholds and the hypothesis
     capacity (1: one EKF per sequence)."""
@@ -92,6 +95,9 @@ class FitConfig:
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"FitConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")
+        if self.use not in ("auto", "keypoints", "masks"):
+            raise ValueError(f"FitConfig.use: expected 'auto', 'keypoints' or 'masks', got "
+                             f"{self.use!r}")
         if not isinstance(self.save_cov, bool):
             raise TypeError(f"FitConfig.save_cov: expected true or false, got {self.save_cov!r}")
         for name, cls in (("keypoints", TrackerConfig), ("silhouettes", PipelineConfig)):
