@@ -65,15 +65,12 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    from ..io.config import builtin_config, dump_config, load_experiment, parse_override
+    from ..io.config import dump_config, load_experiment, parse_override
 
     overrides = dict(parse_override(x) for x in args.set)
     overrides.update({k: getattr(args, k) for k in ("seeds", "frames", "seed", "dtype")
                       if getattr(args, k) is not None})
-    path = args.config or builtin_config("experiments/paper")
-    if not str(path).endswith((".yaml", ".yml")):
-        path = builtin_config(path)
-    exp = load_experiment(path, PaperExperiment, overrides)
+    exp = load_experiment(args.config or "experiments/paper", PaperExperiment, overrides)
     say(f"paper experiment: 2 users x {exp.seeds} seeds x {exp.frames} frames, {exp.dtype}")
     t0 = time.perf_counter()
     res = run_paper_experiment(exp, progress=say)

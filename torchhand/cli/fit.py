@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..io.config import FitConfig, builtin_config, load_config, parse_override
+from ..io.config import FitConfig, load_config, parse_override
 from ._common import say
 
 HELP = "fit sequences (videos, PNG folders, .npz, data sets) into result files"
@@ -54,10 +54,7 @@ def resolve_config(args: argparse.Namespace) -> FitConfig:
             overrides[field] = v
     if args.save_cov:
         overrides["save_cov"] = True
-    path = args.config
-    if path is not None and not path.endswith((".yaml", ".yml")):
-        path = builtin_config(path)
-    return load_config(path, overrides)
+    return load_config(args.config, overrides)  # a path, or a shipped name (fit/keypoints)
 
 
 def run(args: argparse.Namespace) -> int:

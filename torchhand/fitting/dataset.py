@@ -227,17 +227,14 @@ def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig
     out = Path(out)
     sources = discover(inputs)
     h = config_hash(cfg, exclude=RESULT_INDEPENDENT)
-    summary = read_summary(out)
-    old = summary.get("config_hash")
-    if old is not None and old != h:
-        raise ValueError(f"{out}: holds results of another config (hash {old}, this one {h}); "
-                         f"expected the same config to resume, or a new --out folder")
+    if (out / "config.yaml").exists():  # the config written with the results decides
+        old = config_hash(load_config(out / "config.yaml"), exclude=RESULT_INDEPENDENT)
+        if old != h:
+            raise ValueError(f"{out}: holds results of another config (hash {old}, this one "
+                             f"{h}; see its config.yaml); expected the same config to resume, "
+                             f"or a new --out folder")
     out.mkdir(parents=True, exist_ok=True)
-    if (out / "config.yaml").exists() and old is None:
-        prev = load_config(out / "config.yaml")
-        if config_hash(prev, exclude=RESULT_INDEPENDENT) != h:
-            raise ValueError(f"{out}: holds results of another config (see its config.yaml); "
-                             f"expected the same config to resume, or a new --out folder")
+    summary = read_summary(out)
     dump_config(cfg, out / "config.yaml")
     summary.update({"format": 1, "model": load_model(cfg.model).name, "config_hash": h})
     summary.setdefault("sequences", {})

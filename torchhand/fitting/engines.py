@@ -10,6 +10,7 @@ file system for the output, only read access to the inputs.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Iterator
 
 from ..io.config import FitConfig
@@ -53,7 +54,7 @@ def _run_ray(chunks: list, config: FitConfig, address: str | None, workers: int 
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(fit_chunk)
         # each task's torch uses its own CPU: threads = 1 unless the config says otherwise
-        cfg = config if config.threads else _with_threads(config, 1)
+        cfg = config if config.threads else replace(config, threads=1)
         pending = [task.remote(c, cfg) for c in chunks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
@@ -61,8 +62,3 @@ def _run_ray(chunks: list, config: FitConfig, address: str | None, workers: int 
     finally:
         if started:  # a cluster joined by address keeps running; a local one stops
             ray.shutdown()
-
-
-def _with_threads(config: FitConfig, threads: int) -> FitConfig:
-    from dataclasses import replace
-    return replace(config, threads=threads)

@@ -83,10 +83,12 @@ class HandObservation:
         """(B, C) component visibility -> (B, m) row mask."""
         return visible[:, self.row_component.to(visible.device)]
 
-    def residual(self, y: Tensor, y_hat: Tensor) -> Tensor:
-        """``y - y_hat`` with the line angles wrapped to (-π, π]; both (B, m)."""
+    def residual(self, y: Tensor, y_hat: Tensor, rows: Tensor | None = None) -> Tensor:
+        """``y - y_hat`` with the line angles wrapped to (-π, π]; both (B, m), or (B, m') for
+        the observation rows ``rows`` (m',) only."""
         r = y - y_hat
-        return torch.where(self.angle_rows.to(r.device), _wrap(r), r)
+        ang = self.angle_rows if rows is None else self.angle_rows[rows]
+        return torch.where(ang.to(r.device), _wrap(r), r)
 
     # -------------------------------------------------------------------------------- forward
     def image_points(self, x: Tensor) -> Tensor:

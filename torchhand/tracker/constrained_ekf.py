@@ -22,7 +22,7 @@ from ..filter.ekf import _update_impl
 from ..filter.truncation import _truncate_impl
 from ..model.hand import HandModel
 from .config import TrackerConfig
-from .process import process_noise, quaternion_noise, retract_quaternion, transition_matrix
+from .process import process_noise, quaternion_noise, retract_quaternion
 
 __all__ = ["ConstrainedEKF", "Track", "initial_belief"]
 
@@ -109,16 +109,15 @@ class ConstrainedEKF:
         if key not in self._consts:
             L, cfg, obs = self.model.layout, self.config, self.model.observation
             kw = dict(dtype=like.dtype, device=like.device)
-            F = transition_matrix(L, **kw)
             Q = process_noise(L, cfg, **kw)
             A, upper, lower = self.model.constraints.tensors(like)
             r = obs.row_std(cfg.point_std, cfg.angle_std, cfg.rho_std, **kw)
-            self._consts[key] = (F, Q, A, upper, lower, r**2)  # R diagonal, as a vector
+            self._consts[key] = (Q, A, upper, lower, r**2)  # R diagonal, as a vector
         return self._consts[key]
 
     def predict(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
         """The motion model (eqs. 3, 5): ``(B, n), (B, n, n)`` -> the prediction."""
-        _, Q, *_ = self._tensors(mean)
+        Q, *_ = self._tensors(mean)
         B = mean.shape[0]
         Qb = Q.expand(B, -1, -1).clone()
         L = self.model.layout
@@ -151,7 +150,7 @@ class ConstrainedEKF:
         Returns:
             ``(mean, cov, log_likelihood (B,))``.
         """
-        _, _, A, upper, lower, R = self._tensors(mean)
+        _, A, upper, lower, R = self._tensors(mean)
         R = R.expand(mean.shape[0], -1) if noise_var is None else noise_var.to(mean)
         B = mean.shape[0]
         if self.config.truncate and A.shape[0]:
@@ -162,9 +161,7 @@ class ConstrainedEKF:
         residual = obs.residual
         if sel is not None:
             y, R = y[:, sel], R[:, sel]
-            ang = obs.angle_rows[sel]
-            residual = lambda a, b: torch.where(ang.to(a.device), torch.atan2(  # noqa: E731
-                torch.sin(a - b), torch.cos(a - b)), a - b)  # line angles wrapped as obs.residual
+            residual = lambda a, b: obs.residual(a, b, sel)  # noqa: E731
         prior_mean, prior_cov, x_lin = mean, cov, mean if start is None else start.to(mean)
         for it in range(self.config.iterations):  # iterated EKF: relinearise at the new mean
             y_hat, H, ell = obs.value_and_jacobian(x_lin)
@@ -212,7 +209,7 @@ class ConstrainedEKF:
 
     def constraint_rows(self, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(A (K, n), upper (K,), lower (K,))`` in ``like``'s dtype and device."""
-        _, _, A, upper, lower, _ = self._tensors(like)
+        _, A, upper, lower, _ = self._tensors(like)
         return A, upper, lower
 
     def run(self, y: Tensor, mean0: Tensor, cov0: Tensor, visible: Tensor | None = None,
