@@ -6,7 +6,10 @@
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
-frame) and ``candidate_recall`` per model and user. Targets (two_finger): joint RMSE <= 8°,
+frame) and ``candidate_recall`` per model and user. Where the model has an image symmetry
+(two_finger: its fingers swap under a reflection in depth and the silhouette stays the same,
+pixel for pixel), each sequence is scored against the labelling of its truth it tracked;
+``joint_rmse_deg_labelled`` is the RMSE against the labels as drawn. Targets (two_finger): joint RMSE <= 8°,
 median |r13 error| <= 3 px, candidate recall >= 0.95.
 """
 
@@ -33,13 +36,16 @@ def main(argv=None) -> int:
     ap.add_argument("--models", nargs="+", default=["two_finger", "five_finger"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--flexion-fraction", type=float, default=1 / 3,
+                    help="flexion joints sweep this fraction of their range from straight "
+                         "(default 1/3: fingers visible; 1: limit to limit, often curled)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
     torch.set_num_threads(a.threads)
     exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
-                               seed=a.seed)
+                               seed=a.seed, flexion_fraction=a.flexion_fraction)
 
     def progress(msg: str):
         t, T = (int(v) for v in msg.split("frame ")[1].split("/"))
@@ -54,7 +60,9 @@ def main(argv=None) -> int:
                 ok = m[k] <= v if op == "<=" else m[k] >= v
                 marks.append(f"{k} {m[k]:.3g} ({'ok' if ok else 'MISSED'} {op} {v})")
             print(f"{model:11s} {user:7s} " + ", ".join(marks)
-                  + f", r13 coverage {m['r13_coverage_2sigma']:.2f}")
+                  + f", r13 coverage {m['r13_coverage_2sigma']:.2f}, joint RMSE as labelled "
+                  f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
+                  "of the sequences tracked in the mirror labelling)")
         tm = res["timing"][model]
         print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
               f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "

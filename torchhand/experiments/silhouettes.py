@@ -10,7 +10,12 @@ the camera squarely, finger flexion happens purely in depth and a silhouette sho
 foreshortening.
 
 Metrics per model and user (frames are 1-based in the names, as in the paper):
-    ``joint_rmse_deg``         all joint angles, frames 20..T;
+    ``joint_rmse_deg``         all joint angles, frames 20..T, each sequence against the
+                               labelling of its truth it is nearer to where the model has an
+                               image symmetry (two_finger: the two fingers swap under a
+                               reflection in depth, and the silhouette is the same pixel for
+                               pixel); ``joint_rmse_deg_labelled`` against the truth as
+                               labelled, ``mirror_labelled_fraction`` how many swapped;
     ``r13_abs_err_median_px``  median over seeds of |r13 error| at the last frame;
     ``r13_coverage_2sigma``    fraction of seeds with the true r13 within ±2σ there;
     ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
@@ -24,8 +29,10 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import torch
+from torch import Tensor
 
 from ..model.hand import load_model
+from ..model.symmetry import mirror_symmetry
 from ..synth import Motion, pick_occlusions, render_masks, synthesize_motion
 from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
@@ -52,21 +59,43 @@ class SilhouetteExperiment:
     yaw_deg: float = 45.0
     scale: float = 0.8
     hidden_frames: int = 3
+    flexion_fraction: float = 1 / 3
+    """each flexion joint sweeps from straight over this fraction of its range (0-30° of
+    0-90°): the fingers stay visible, except in the ``hidden_frames`` where one is hidden.
+    1 sweeps limit to limit, which curls the fingers onto the palm half the time."""
     seed: int = 0
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
+def _wrap(a: Tensor) -> Tensor:
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
 def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
+    """Metrics of B sequences; truth x (B, T, n). Where the model has an image symmetry (two
+    labellings of the fingers give one silhouette, :mod:`torchhand.model.symmetry`), each
+    sequence is scored against the labelling of its truth that its joint angles are nearer
+    to, over frames 20..T, and that labelling is kept for every metric of the sequence."""
     L = model.layout
-    err = torch.remainder(track.mean[..., L.theta] - x[..., L.theta] + math.pi,
-                          2 * math.pi) - math.pi
     first = min(19, x.shape[1] - 1)
+    sym = mirror_symmetry(model)
+    err = _wrap(track.mean[..., L.theta] - x[..., L.theta])
+    sse = err[:, first:].pow(2).mean((1, 2))  # (B,)
+    mirrored = torch.zeros_like(sse, dtype=torch.bool)
+    labelled_rmse = float(torch.rad2deg(sse.mean().sqrt()))
+    if sym is not None:
+        xm = sym.apply(x)
+        err_m = _wrap(track.mean[..., L.theta] - xm[..., L.theta])
+        mirrored = err_m[:, first:].pow(2).mean((1, 2)) < sse
+        x = torch.where(mirrored[:, None, None], xm, x)
+        err = torch.where(mirrored[:, None, None], err_m, err)
     i13 = L.index("r13")
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
-    cand = track.candidates[..., L.theta] - x[:, :, None, L.theta]
-    cand = torch.remainder(cand + math.pi, 2 * math.pi) - math.pi
+    cand = _wrap(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
     return {"joint_rmse_deg": float(torch.rad2deg(err[:, first:].pow(2).mean().sqrt())),
+            "joint_rmse_deg_labelled": labelled_rmse,
+            "mirror_labelled_fraction": float(mirrored.double().mean()),
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
             "candidate_recall": float(within.double().mean()),
@@ -89,7 +118,8 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         yaw = torch.tensor([0.0, math.radians(exp.yaw_deg), 0.0], dtype=torch.float64)
         base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
                         axis_angle_to_quat(yaw))
-        motion = Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0))
+        motion = Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
+                        flexion_fraction=exp.flexion_fraction)
         x = synthesize_motion(model, shapes, exp.frames, g, motion)
         hide = pick_occlusions(B, exp.frames, len(model.spec.fingers),
                                per_sequence=exp.hidden_frames, seed=exp.seed + 1)

@@ -37,6 +37,9 @@ class Motion:
     Attributes:
         cycles: (lo, hi) number of full joint sweeps over the sequence, drawn per joint.
         range_fraction: fraction of each joint range the sweep covers (1 = limit to limit).
+        flexion_fraction: the flexion joints (those that carry a link) sweep from their lower
+            limit over this fraction of their range (1: all of it). Full-range flexion curls a
+            finger onto the palm, where a silhouette shows neither its tip nor its axis.
         rotation_deg: amplitudes of the palm's wobble about its x, y, z axes.
         rotation_cycles: (lo, hi) cycles of the wobble over the sequence.
         base_quat: base orientation (w, x, y, z), unit.
@@ -48,6 +51,7 @@ class Motion:
 
     cycles: tuple[float, float] = (1.1, 2.0)
     range_fraction: float = 1.0
+    flexion_fraction: float = 1.0
     rotation_deg: tuple[float, float, float] = (20.0, 25.0, 15.0)
     rotation_cycles: tuple[float, float] = (0.3, 0.8)
     base_quat: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.0)
@@ -143,6 +147,12 @@ def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.
     shape = shape.expand(B, -1)
     J = len(model.joint_names)
     lo, hi = (v.to(dtype) for v in model.joint_limits())
+    if motion.flexion_fraction != 1.0:
+        if not 0 < motion.flexion_fraction <= 1:
+            raise ValueError(f"Motion.flexion_fraction: expected in (0, 1], got "
+                             f"{motion.flexion_fraction!r}")
+        flex = torch.tensor([j.link is not None for f in model.spec.fingers for j in f.joints])
+        hi = torch.where(flex, lo + (hi - lo) * motion.flexion_fraction, hi)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * motion.range_fraction
     t = torch.arange(T, dtype=dtype)
     # Joints tied by a relation (|θ12 - θ13| <= 10, ...) sweep together, with a little phase

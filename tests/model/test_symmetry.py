@@ -1,0 +1,117 @@
+"""The image symmetry of a mirror-symmetric hand: x and its relabelling give one silhouette."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from torchhand.experiments.silhouettes import _metrics
+from torchhand.model.hand import load_model
+from torchhand.model.spec import builtin_model_path
+from torchhand.model.symmetry import mirror_symmetry
+from torchhand.synth import Motion, synthesize_motion
+from torchhand.synth.silhouettes import render_masks
+
+
+@pytest.fixture(scope="module")
+def two():
+    return load_model("two_finger")
+
+
+def _states(model, B=6, T=12, seed=0, yaw_deg=45.0):
+    from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
+    yaw = torch.tensor([0.0, math.radians(yaw_deg), 0.0], dtype=torch.float64)
+    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
+                    axis_angle_to_quat(yaw))
+    shape = model.rough_shape() * torch.linspace(0.9, 1.1, B, dtype=torch.float64)[:, None]
+    return synthesize_motion(model, shape, T, torch.Generator().manual_seed(seed),
+                             Motion(scale=0.8, base_quat=tuple(base.tolist()),
+                                    wrist=(160.0, 215.0)))
+
+
+def test_two_finger_swaps_its_fingers_and_negates_abduction(two):
+    sym = mirror_symmetry(two)
+    assert sym is not None and sym.fingers == (1, 0)
+    L = two.layout
+    x = torch.randn(3, L.n, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    xm = sym.apply(x)
+    assert torch.equal(xm[:, L.index("theta10")], -x[:, L.index("theta20")])
+    assert torch.equal(xm[:, L.index("dtheta21")], x[:, L.index("dtheta11")])
+    assert torch.equal(xm[:, L.index("r13")], x[:, L.index("r23")])
+    assert torch.equal(xm[:, L.palm], x[:, L.palm]) and torch.equal(xm[:, L.t], x[:, L.t])
+    assert torch.equal(sym.apply(xm), x)  # an involution
+    # same scale |q|², another rotation
+    torch.testing.assert_close(xm[:, L.q].norm(dim=-1), x[:, L.q].norm(dim=-1))
+
+
+def test_the_independent_renderer_draws_both_labellings_pixel_for_pixel(two):
+    """The claim the metric rests on, checked with the OpenCV renderer (not the tracker's)."""
+    sym = mirror_symmetry(two)
+    x = _states(two)
+    a = render_masks(two, x, 240, 320, seed=3, ragged=False)
+    b = render_masks(two, sym.apply(x), 240, 320, seed=3, ragged=False)
+    assert a.sum() > 1000 and np.array_equal(a, b)
+    # image keypoints: the same set, relabelled
+    flat = x.reshape(-1, two.n)
+    k1 = two.keypoints_2d(flat)
+    k2 = two.keypoints_2d(sym.apply(flat))
+    torch.testing.assert_close(k2[:, [0, 5, 6, 7, 8, 1, 2, 3, 4]], k1, rtol=0, atol=1e-9)
+
+
+def test_the_constraints_map_onto_themselves(two):
+    sym = mirror_symmetry(two)
+    x = _states(two).reshape(-1, two.n)
+    x = x + 0.3 * torch.randn(x.shape, dtype=x.dtype, generator=torch.Generator().manual_seed(2))
+    v1 = two.constraints.violation(x.numpy())
+    v2 = two.constraints.violation(sym.apply(x).numpy())
+    np.testing.assert_allclose(np.sort(v1, 1), np.sort(v2, 1), atol=1e-9)
+    assert (v1 > 0).any()
+
+
+def test_asymmetric_hands_have_none(tmp_path: Path):
+    assert mirror_symmetry(load_model("five_finger")) is None  # the thumb
+    spec = yaml.safe_load(builtin_model_path("two_finger").read_text())
+    spec["fingers"][1]["joints"][0]["limits"] = [0, 25]  # abduction ranges no longer mirror
+    p = tmp_path / "m.yaml"
+    p.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert mirror_symmetry(load_model(p)) is None
+    spec = yaml.safe_load(builtin_model_path("two_finger").read_text())
+    spec["fingers"][1]["base"] = ["0.3 rw", "rh", 0]  # bases no longer mirror
+    p.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert mirror_symmetry(load_model(p)) is None
+    spec = yaml.safe_load(builtin_model_path("two_finger").read_text())
+    spec["fingers"][1]["joints"][2]["link"]["thickness"] = 13  # not the partner's capsule
+    p.write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert mirror_symmetry(load_model(p)) is None
+
+
+def _track(mean, x):
+    B, T, n = x.shape
+    return SimpleNamespace(mean=mean, std=torch.ones_like(mean),
+                           candidates=mean[:, :, None], fingers_seen=torch.zeros(B, T),
+                           observed_rows=torch.zeros(B, T))
+
+
+def test_metrics_score_each_sequence_against_its_nearer_labelling(two):
+    sym = mirror_symmetry(two)
+    x = _states(two, B=4, T=25)
+    est = x.clone()
+    est[2:] = sym.apply(x[2:])  # two sequences tracked in the other labelling
+    m = _metrics(_track(est, x), x, two)
+    assert m["joint_rmse_deg"] == 0.0 and m["mirror_labelled_fraction"] == 0.5
+    assert m["joint_rmse_deg_labelled"] > 1.0
+    assert m["r13_abs_err_median_px"] == 0.0 and m["candidate_recall"] == 1.0
+    # an error shows in both; a labelling is chosen per sequence, not per frame
+    est2 = est.clone()
+    est2[..., two.layout.theta] += math.radians(4.0)
+    m2 = _metrics(_track(est2, x), x, two)
+    assert abs(m2["joint_rmse_deg"] - 4.0) < 1e-9
+    flip = est.clone()
+    flip[:2, 22:] = sym.apply(x[:2, 22:])  # a labelling that changes mid-sequence is an error
+    assert _metrics(_track(flip, x), x, two)["joint_rmse_deg"] > 1.0
