@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from .coarse.candidates import initial_candidates, pose_index, prior_candidates
+from .coarse.proposals import FingerProposals
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, block_search
 from .core import check_shape
@@ -65,6 +66,12 @@ class PipelineConfig:
     track_block_draws: int = 32
     """tracked frames: joint draws per finger, half around the best candidate and half
     anywhere inside the limits (0: none)."""
+    proposal_configs: int = 1024
+    """joint configurations per finger in the table that protrusion-guided proposals are
+    picked from (0: no proposals): every model finger is tried on every seen protrusion in
+    the coordinate search."""
+    proposals_per_protrusion: int = 2
+    """configurations proposed per (finger, protrusion)."""
     contour_std: float = 1.5
     """px: the silhouette boundary as an observation (model outline samples against the
     mask's signed distance); 0 switches it off."""
@@ -115,6 +122,14 @@ class SilhouetteTracker:
         self.filter = MultiHypothesisEKF(model, config.tracker)
         self.table = FingerTable(model)
         self.outline = OutlineSamples(model)
+        self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
+                          if config.proposal_configs else None)
+
+    def _propose(self, x: Tensor, feats: HandFeatures):
+        """Protrusion-guided finger proposals at starts x (B, S, n), or None."""
+        if self.proposals is None:
+            return None
+        return self.proposals.propose(x, feats, self.config.proposals_per_protrusion)
 
     # ------------------------------------------------------------------------ first frame
     def _rough_placement(self, feats: HandFeatures, dtype) -> tuple[Tensor, Tensor, Tensor]:
@@ -155,7 +170,8 @@ class SilhouetteTracker:
                               q.norm(dim=-1, keepdim=True).expand(-1, 4) * cfg.init_quat_rel_std],
                              -1)
         blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator,
-                           rounds=cfg.init_rounds, pose_std=pose_std)
+                           rounds=cfg.init_rounds, pose_std=pose_std,
+                           proposals=self._propose(starts, feats))
         merged = CoarseResult(torch.cat([blk.x, res.x[:, cfg.init_starts:]], 1),
                               torch.cat([blk.log_score, res.log_score[:, cfg.init_starts:]], 1),
                               torch.cat([blk.energy, res.energy[:, cfg.init_starts:]], 1),
@@ -324,7 +340,8 @@ class SilhouetteTracker:
                     sd = pc[:, th, th].diagonal(dim1=-2, dim2=-1).sqrt() * cfg.coarse.spread
                     sd = sd.clamp(min=math.radians(cfg.coarse.min_angle_std_deg))
                     blk = block_search(self.matcher, res.x[:, :1], target,
-                                       cfg.track_block_draws, g, rounds=1, std=sd)
+                                       cfg.track_block_draws, g, rounds=1, std=sd,
+                                       proposals=self._propose(res.x[:, :1], feats))
                     better = blk.energy[:, 0] < res.energy[:, 0]
                     res.x[:, 0] = torch.where(better[:, None], blk.x[:, 0], res.x[:, 0])
                     res.energy[:, 0] = torch.where(better, blk.energy[:, 0], res.energy[:, 0])
@@ -337,7 +354,10 @@ class SilhouetteTracker:
             start = res.x[:, 0] if cfg.start_at_coarse else None
             hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)
             if cfg.contour_std > 0:
-                hs = self._contour_update(hs, SignedDistance(masks[:, t], dtype), start)
+                # samples beyond the saturation are dropped: maps of a window around each hand
+                margin = int(math.ceil(cfg.contour_saturation)) + 3
+                hs = self._contour_update(hs, SignedDistance(masks[:, t], dtype, margin=margin),
+                                          start)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1

@@ -221,7 +221,8 @@ def finger_blocks(model: HandModel) -> list[Tensor]:
 
 def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: int,
                  generator: torch.Generator, rounds: int = 2, std: Tensor | None = None,
-                 pose_std: Tensor | None = None) -> CoarseResult:
+                 pose_std: Tensor | None = None,
+                 proposals: tuple[Tensor, Tensor] | None = None) -> CoarseResult:
     """Coordinate search over fingers: each finger's joints are redrawn (uniformly inside
     their limits, ``draws`` per start) with the rest of the pose fixed, and the best kept; the
     silhouette energy nearly separates over fingers, so this finds what joint draws over all
@@ -233,6 +234,9 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
             None to draw uniformly inside the limits.
         pose_std: (B, 6) std of the palm's (t, q) draws around the current pose, a block of
             its own searched before the fingers in every round; None: the palm stays.
+        proposals: ``(theta (B, S, F, M, J_f), valid (B, S, F, M))`` extra joint draws per
+            finger block (:class:`~torchhand.coarse.proposals.FingerProposals`), tried in
+            every round beside the random ones; invalid ones are skipped.
 
     Returns:
         The S improved starts, best first.
@@ -248,14 +252,17 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
         e_best = matcher.energy(x, target)  # (B, S)
     L = model.layout
     palm_cols = torch.arange(L.t.start, L.q.stop, device=start.device)
+    evaluated = [0]
 
     def keep_best(cand: Tensor) -> None:  # cand (B, S, D, n): each start keeps its best draw
         nonlocal x, e_best
+        D = cand.shape[2]
         with torch.no_grad():
-            e = matcher.energy(cand.reshape(B, S * draws, n), target).reshape(B, S, draws)
+            e = matcher.energy(cand.reshape(B, S * D, n), target).reshape(B, S, D)
         e_min, arg = e.min(-1)
         better = e_min < e_best
         pick = cand.gather(2, arg[..., None, None].expand(B, S, 1, n))[:, :, 0]
+        evaluated[0] += S * D
         x = torch.where(better[..., None], pick, x)
         e_best = torch.where(better, e_min, e_best)
 
@@ -265,7 +272,7 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
             cand = x[:, :, None].expand(B, S, draws, n).clone()
             cand[..., palm_cols] = x[:, :, None, palm_cols] + z * pose_std[:, None, None]
             keep_best(cand)
-        for cols in finger_blocks(model):
+        for f, cols in enumerate(finger_blocks(model)):
             cols = cols.to(start.device)
             j = cols - th0
             z = normal_draws(draws, len(cols), generator, torch.float64).to(start)
@@ -278,13 +285,17 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
                 local = x[:, :, None, cols] + z * std[:, None, None, j]
                 far = torch.arange(draws, device=start.device) >= (draws + 1) // 2
                 cand[..., cols] = torch.where(far[:, None], uniform, local)
+            if proposals is not None:
+                th, ok = proposals[0][:, :, f], proposals[1][:, :, f]  # (B, S, M, J_f)
+                extra = x[:, :, None].expand(B, S, th.shape[2], n).clone()
+                extra[..., cols] = torch.where(ok[..., None], th.to(x), extra[..., cols])
+                cand = torch.cat([cand, extra], 2)
             keep_best(project_to_constraints(model, cand))
     score = -e_best / matcher.config.temperature
     order = score.argsort(1, descending=True)
     return CoarseResult(x.gather(1, order[..., None].expand(B, S, n)), score.gather(1, order),
                         e_best.gather(1, order),
-                        torch.full((B,), S * draws * rounds * len(finger_blocks(model)),
-                                   dtype=torch.long, device=start.device))
+                        torch.full((B,), evaluated[0], dtype=torch.long, device=start.device))
 
 
 def _subset(target: Target, rows: Tensor) -> Target:

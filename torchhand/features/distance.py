@@ -26,22 +26,51 @@ class SignedDistance:
         dtype: float dtype of the maps.
         smooth_sigma: a Gaussian of this std (px) is applied before thresholding at 0.5, so
             ±1 px raggedness does not bend the distance field (0: none).
+        margin: None keeps maps of the whole image. A number keeps only a window around each
+            silhouette, its bounding box grown by ``margin`` px (one window size for the
+            batch, placed per image): within ``margin - 2`` px of the silhouette the values
+            are those of the whole image, farther out they are at least ``margin - 3``. A
+            hand covers a small part of its frame, so this is several times faster and
+            smaller, for a caller that ignores samples far from the boundary.
     """
 
-    def __init__(self, masks: Tensor, dtype=torch.float32, smooth_sigma: float = 1.0):
+    def __init__(self, masks: Tensor, dtype=torch.float32, smooth_sigma: float = 1.0,
+                 margin: int | None = None):
         m = torch.as_tensor(masks).cpu().numpy() != 0
-        if smooth_sigma > 0 and m.ndim == 3:
-            m = np.stack([cv2.GaussianBlur(mi.astype(np.float32), (0, 0), smooth_sigma) > 0.5
-                          for mi in m]) if len(m) else m
         if m.ndim != 3:
             raise ValueError(f"masks: expected (B, H, W), got shape {m.shape}")
         B, H, W = m.shape
-        maps = np.zeros((B, 3, H, W), np.float32)
-        self.empty = torch.from_numpy(~m.reshape(B, -1).any(1))
+        self.H, self.W = H, W
+        if margin is not None and not (isinstance(margin, int) and margin >= 4):
+            raise ValueError(f"margin: expected None or an int >= 4 (px), got {margin!r}")
+        # the window: every silhouette's bounding box grown by margin, one size for all
+        on_y, on_x = m.any(2), m.any(1)  # (B, H), (B, W)
+        empty = ~on_y.any(1)
+        if margin is None or empty.all():
+            h, w = H, W
+            oy = np.zeros(B, int)
+            ox = np.zeros(B, int)
+        else:
+            def extent(on):
+                first = np.where(on.any(1), on.argmax(1), 0)
+                last = np.where(on.any(1), on.shape[1] - 1 - on[:, ::-1].argmax(1), 0)
+                return first, last
+            y0, y1 = extent(on_y)
+            x0, x1 = extent(on_x)
+            h = int(min(H, (y1 - y0).max() + 1 + 2 * margin))
+            w = int(min(W, (x1 - x0).max() + 1 + 2 * margin))
+            oy = np.clip(y0 - margin, 0, H - h)
+            ox = np.clip(x0 - margin, 0, W - w)
+        self.offset = torch.from_numpy(np.stack([ox, oy], 1).astype(np.float64))  # (B, 2) x, y
+        maps = np.zeros((B, 3, h, w), np.float32)
         for i in range(B):  # OpenCV per image
-            if not m[i].any() or m[i].all():
+            mi = m[i, oy[i]:oy[i] + h, ox[i]:ox[i] + w]
+            if smooth_sigma > 0:
+                mi = cv2.GaussianBlur(mi.astype(np.float32), (0, 0), smooth_sigma) > 0.5
+            empty[i] = not mi.any()
+            if empty[i] or mi.all():
                 continue
-            inside = m[i].astype(np.uint8)
+            inside = mi.astype(np.uint8)
             d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             # the boundary lies half way between an inside and an outside pixel centre
@@ -50,7 +79,7 @@ class SignedDistance:
             maps[i, 1] = cv2.Sobel(sdt, cv2.CV_32F, 1, 0, ksize=3) / 8.0
             maps[i, 2] = cv2.Sobel(sdt, cv2.CV_32F, 0, 1, ksize=3) / 8.0
         self.maps = torch.from_numpy(maps).to(dtype)
-        self.H, self.W = H, W
+        self.empty = torch.from_numpy(empty)
 
     def sample(self, p: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Distance and gradient at points ``p`` (B, K, 2) (x, y image px).
@@ -59,7 +88,9 @@ class SignedDistance:
             ``(d (B, K), grad (B, K, 2), inside_image (B, K))``.
         """
         B, K, _ = p.shape
-        grid = torch.stack([(2 * p[..., 0] + 1) / self.W - 1, (2 * p[..., 1] + 1) / self.H - 1],
+        h, w = self.maps.shape[-2:]
+        q = p - self.offset.to(p)[:, None]  # window coordinates
+        grid = torch.stack([(2 * q[..., 0] + 1) / w - 1, (2 * q[..., 1] + 1) / h - 1],
                            -1).to(self.maps.dtype)
         out = Fn.grid_sample(self.maps, grid[:, None], mode="bilinear", padding_mode="border",
                              align_corners=False)[:, :, 0]  # (B, 3, K)

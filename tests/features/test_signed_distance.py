@@ -1,0 +1,66 @@
+"""Signed distance to the silhouette boundary: against a disc's exact distance, and the
+windowed maps against the whole-image ones."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchhand.features.distance import SignedDistance
+from torchhand.model import load_model
+from torchhand.synth import Motion, render_masks, synthesize_motion
+
+
+def _disc(H=120, W=160, c=(70.3, 55.8), R=30.0):
+    yy, xx = np.mgrid[:H, :W]
+    return ((xx - c[0]) ** 2 + (yy - c[1]) ** 2 <= R * R).astype(np.uint8)
+
+
+@pytest.mark.parametrize("margin", [None, 24])
+def test_a_disc_gives_its_exact_signed_distance_and_normal(margin):
+    c, R = np.array([70.3, 55.8]), 30.0
+    sd = SignedDistance(torch.from_numpy(_disc(c=tuple(c), R=R))[None], torch.float64,
+                        smooth_sigma=0.0, margin=margin)
+    g = torch.Generator().manual_seed(0)
+    ang = 2 * math.pi * torch.rand(200, generator=g, dtype=torch.float64)
+    rad = R + 20 * (torch.rand(200, generator=g, dtype=torch.float64) - 0.5)  # ±10 px
+    p = torch.stack([c[0] + rad * torch.cos(ang), c[1] + rad * torch.sin(ang)], -1)[None]
+    d, grad, ok = sd.sample(p)
+    assert ok.all()
+    torch.testing.assert_close(d[0], rad - R, rtol=0, atol=0.75)
+    normal = torch.stack([torch.cos(ang), torch.sin(ang)], -1)
+    cos = (grad[0] * normal).sum(-1)  # a pixel grid's distance map: kinked near the boundary
+    assert cos.median() > 0.97 and cos.min() > 0.85
+
+
+def test_the_window_equals_the_whole_image_near_the_silhouette():
+    model = load_model("two_finger")
+    x = synthesize_motion(model, model.rough_shape().expand(4, -1), 3,
+                          torch.Generator().manual_seed(2),
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = render_masks(model, x, 240, 320, seed=1)[:, -1]  # ragged, hands of any size
+    masks[1, :, :] = 0
+    masks[1, 200:, 250:] = 1  # a blob cut by the image's corner
+    masks[2] = 0  # blank
+    full = SignedDistance(torch.from_numpy(masks), margin=None)
+    win = SignedDistance(torch.from_numpy(masks), margin=24)
+    assert win.maps.numel() < 0.8 * full.maps.numel(), win.maps.shape
+    g = torch.Generator().manual_seed(3)
+    p = torch.rand(4, 4000, 2, generator=g) * torch.tensor([319.0, 239.0])
+    d0, g0, ok0 = full.sample(p)
+    d1, g1, ok1 = win.sample(p)
+    assert torch.equal(ok0, ok1) and not ok0[2].any()
+    near = ok0 & (d0.abs() < 22)  # margin - 2
+    assert near.sum() > 1000
+    # equal maps; the sample positions round differently in float32 (~2e-5 px at x = 300)
+    torch.testing.assert_close(d1[near], d0[near], rtol=0, atol=1e-4)
+    torch.testing.assert_close(g1[near], g0[near], rtol=0, atol=1e-4)
+    assert (d1[ok0 & ~near].abs() >= 21).all()  # beyond: still far (margin - 3)
+
+
+def test_bad_margin_is_named():
+    with pytest.raises(ValueError, match="margin"):
+        SignedDistance(torch.zeros(1, 8, 8), margin=2)

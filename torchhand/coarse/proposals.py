@@ -1,0 +1,150 @@
+"""Finger configurations proposed by the image's protrusions (digest §2: the fingertip
+protrusions guide the coarse search).
+
+Random joint draws rarely land a finger on a protrusion far from where the prediction has it
+(four joints a finger, and one protrusion among the palm's whole outline). Here every model
+finger is tried on every seen protrusion instead: from a fixed table of ``C`` joint
+configurations inside the limits, the ones whose fingertip lands nearest the protrusion's tip,
+with the last link along the protrusion's axis, at the current palm pose and shape.
+
+A finger's keypoints are linear in its link lengths, ``p_k = base + Σ_{l≤k} d_l(θ) r_l`` (each
+link runs along its own frame's axis), so the table stores the unit link vectors ``d_l`` in the
+palm frame, found once by the model's own kinematics; a frame's proposals are then one
+einsum and a projection, batched over sequences, starts, fingers and protrusions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..features.types import HandFeatures
+from ..model.hand import HandModel
+from .candidates import project_to_constraints
+
+__all__ = ["FingerProposals"]
+
+
+class FingerProposals:
+    """Protrusion-guided joint proposals for each finger.
+
+    Args:
+        model: the hand.
+        configs: size C of the table of joint configurations per finger (uniform in the
+            limits, projected onto the pose constraints).
+        axis_px: weight of the axis-direction mismatch, as px of tip distance per radian.
+        seed: seeds the table.
+    """
+
+    def __init__(self, model: HandModel, configs: int = 1024, axis_px: float = 20.0,
+                 seed: int = 0):
+        if configs < 1:
+            raise ValueError(f"configs: expected >= 1, got {configs!r}")
+        self.model, self.axis_px = model, axis_px
+        L = model.layout
+        spec = model.spec
+        dt = torch.float64
+        g = torch.Generator().manual_seed(seed)
+        lo, hi = (v.to(dt) for v in model.joint_limits())
+        th = lo + (hi - lo) * torch.rand(configs, len(lo), generator=g, dtype=dt)
+        x = torch.zeros(configs, L.n, dtype=dt)
+        x[:, L.q] = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=dt)
+        x[:, L.theta] = th
+        x[:, L.shape] = model.rough_shape()
+        x = project_to_constraints(model, x)
+        self.theta = x[:, L.theta]  # (C, J) every finger's joints in one row of the table
+        names = model.kinematics.keypoint_names
+        self.kp = [[names.index(k) for k in f.keypoints] for f in spec.fingers]
+        if len({len(f.joints) for f in spec.fingers}) != 1:
+            raise ValueError("FingerProposals: expected every finger to have as many joints")
+        self.cols = torch.tensor([[L.index(j.name) for j in f.joints] for f in spec.fingers])
+        self.links = [torch.tensor([L.index(j.link.name) for j in f.joints if j.link])
+                      for f in spec.fingers]
+        S = max(len(v) for v in self.links)
+        if any(len(v) != S for v in self.links) or any(len(k) != S + 1 for k in self.kp):
+            raise ValueError("FingerProposals: expected every finger to have the same number "
+                             "of links, each ending in a keypoint")
+        # unit link vectors: keypoints with one link of length 1 per finger, the rest 0
+        zero = x.clone()
+        zero[:, L.r] = 0.0
+        p0 = model.keypoints_3d(zero)
+        D = []
+        for s in range(S):
+            xs = zero.clone()
+            for lk in self.links:
+                xs[:, lk[s]] = 1.0
+            D.append(model.keypoints_3d(xs) - p0)  # (C, Kp, 3)
+        # d[f, c, s] = the direction of link s of finger f in configuration c
+        self.D = torch.stack([torch.stack([D[s][:, self.kp[f][s + 1]] - D[s][:, self.kp[f][s]]
+                                           for s in range(S)], 1)
+                              for f in range(len(spec.fingers))])  # (F, C, S, 3)
+
+    def keypoints(self, x: Tensor) -> Tensor:
+        """(B, n) states -> (B, F, C, S + 1, 2) image keypoints (base, link ends) of every
+        finger in every table configuration, at x's palm pose and shape."""
+        model = self.model
+        L = model.layout
+        B = x.shape[0]
+        base = model.keypoints_3d(x)[:, [k[0] for k in self.kp]]  # (B, F, 3)
+        r = torch.stack([x[:, lk] for lk in self.links], 1)  # (B, F, S)
+        D = self.D.to(x)
+        steps = torch.einsum("fcsk,bfs->bfcsk", D, r).cumsum(3)  # (B, F, C, S, 3)
+        p = torch.cat([base[:, :, None, None].expand(-1, -1, D.shape[1], 1, 3),
+                       base[:, :, None, None] + steps], 3)  # (B, F, C, S + 1, 3)
+        F, C, S1 = p.shape[1:4]
+        img = model.camera.project(x[:, L.t], x[:, L.q], p.reshape(B, -1, 3))
+        return img.reshape(B, F, C, S1, 2)
+
+    def propose(self, x: Tensor, feats: HandFeatures, per_protrusion: int = 2
+                ) -> tuple[Tensor, Tensor]:
+        """Joint proposals for every finger from every seen protrusion.
+
+        Args:
+            x: (B, n) or (B, S, n) the current pose and shape of each image's hand (S
+                starts per image: each gets its own proposals).
+            feats: the B images' features.
+            per_protrusion: configurations kept per (finger, protrusion).
+
+        Returns:
+            ``(theta (B, F, M, J_f), valid (B, F, M))``: finger f's joint angles (the
+            ``self.cols[f]`` entries of the state), M = P · per_protrusion, the best first for
+            each protrusion; invalid where the protrusion slot is empty.
+        """
+        ftip, alpha, ok = feats.tip, feats.axis[..., 0], feats.valid
+        if x.dim() == 3:  # starts: flatten, each with its image's features
+            B0, S0, n = x.shape
+            th, va = self.propose(x.reshape(B0 * S0, n), _Repeat(feats, S0), per_protrusion)
+            return th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
+        kp = self.keypoints(x)  # (B, F, C, S+1, 2)
+        tip = kp[..., -1, :]
+        pip = kp[..., -2, :]
+        dt = x.dtype
+        ftip = ftip.to(x.device, dt)  # (B, P, 2)
+        alpha = alpha.to(x.device, dt)  # (B, P)
+        ok = ok.to(x.device)
+        d2 = (tip[:, :, None] - ftip[:, None, :, None]).pow(2).sum(-1)  # (B, F, P, C)
+        mdir = tip - pip
+        ma = torch.atan2(mdir[..., 1], mdir[..., 0])  # (B, F, C)
+        da = torch.remainder(ma[:, :, None] - alpha[:, None, :, None] + math.pi,
+                             2 * math.pi) - math.pi
+        cost = torch.nan_to_num(d2 + (self.axis_px * da) ** 2, nan=math.inf)
+        k = min(per_protrusion, cost.shape[-1])
+        best = cost.topk(k, dim=-1, largest=False).indices  # (B, F, P, k)
+        B, F, P = best.shape[:3]
+        j = (self.cols - self.model.layout.theta.start).to(x.device)  # (F, J_f)
+        table = self.theta.to(x)[:, j]  # (C, F, J_f)
+        fi = torch.arange(F, device=x.device)[None, :, None]
+        theta = table[best.reshape(B, F, P * k), fi]  # (B, F, M, J_f)
+        valid = ok[:, None, :, None].expand(B, F, P, k).reshape(B, F, P * k)
+        return theta, valid
+
+
+class _Repeat:
+    """The features a proposal needs, each image repeated S times (for S starts)."""
+
+    def __init__(self, feats, S: int):
+        self.tip = feats.tip.repeat_interleave(S, 0)
+        self.axis = feats.axis.repeat_interleave(S, 0)
+        self.valid = feats.valid.repeat_interleave(S, 0)
