@@ -27,7 +27,7 @@ from torch import Tensor
 from .coarse.candidates import initial_candidates, pose_index, prior_candidates
 from .coarse.proposals import FingerProposals
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
-from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, block_search
+from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, subset_target, block_search
 from .core import check_shape
 from .features import FeatureConfig, HandFeatures, extract_features
 from .features.distance import SignedDistance
@@ -85,6 +85,15 @@ class PipelineConfig:
     0.02 rescued some sequences from the true start and lost others, on balance no gain)."""
     inject_distance: float = 4.0
     """Mahalanobis distance (pose) beyond which a coarse candidate counts as far."""
+    redetect_energy: float = 0.28
+    """tracked frames: where the best coarse energy stays above this (the tracked pose no
+    longer explains the silhouette: the track is lost), the first frame's global search runs
+    again for that sequence, with its current shape (0: never)."""
+    redetect_candidates: int = 1024
+    """global candidates per lost sequence (the first frame has ``coarse.init_candidates``)."""
+    redetect_margin: float = 0.03
+    """the global search's best replaces the coarse match, and joins the hypotheses, when
+    its energy is lower than the tracked one's by this."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -154,13 +163,16 @@ class SilhouetteTracker:
         return wrist, u, scale
 
     def initialise(self, feats: HandFeatures, target, generator: torch.Generator,
-                   dtype=torch.float32) -> CoarseResult:
-        """The first frame's coarse candidates from the rough model and the features."""
+                   dtype=torch.float32, shape: Tensor | None = None,
+                   candidates: int | None = None) -> CoarseResult:
+        """The first frame's coarse candidates from the features and the rough model (or
+        ``shape`` (B, S + 3), e.g. a lost track's learnt shape)."""
         cfg = self.config
         wrist, u, scale = self._rough_placement(feats, dtype)
-        N = cfg.coarse.init_candidates
+        N = candidates or cfg.coarse.init_candidates
         # a few sizes around the area estimate, the wrist ± a few px: all in the draws
-        x = torch.cat([initial_candidates(self.model, wrist, u, scale * f, N // 3, generator)
+        x = torch.cat([initial_candidates(self.model, wrist, u, scale * f, N // 3, generator,
+                                          shape=shape)
                        for f in (0.85, 1.0, 1.15)], 1).to(dtype)
         res = self.matcher.select(x, torch.zeros(x.shape[:2], dtype=dtype), target,
                                   keep=max(cfg.init_starts, cfg.coarse.keep))
@@ -206,18 +218,21 @@ class SilhouetteTracker:
         hs.log_weight[:, :k] = lw - torch.logsumexp(lw, 1, keepdim=True)
         return hs
 
-    def _inject(self, hs: HypothesisSet, res: CoarseResult, target) -> tuple[HypothesisSet,
-                                                                            Tensor]:
-        """The best coarse candidate becomes a hypothesis of its own where no hypothesis is
-        near it (Mahalanobis > ``inject_distance`` on the pose) and it fits the silhouette
-        better than all of them by ``inject_below_energy``: a recovery the filter's own
-        linearisation cannot make. It takes the most probable hypothesis' covariance, with the
-        first frame's pose spread, and its weight; the update then judges it."""
+    def _inject(self, hs: HypothesisSet, c: Tensor, e_c: Tensor, target, margin: float
+                ) -> tuple[HypothesisSet, Tensor]:
+        """Candidate ``c`` (B, n) with silhouette energy ``e_c`` (B,) becomes a hypothesis of
+        its own where no hypothesis is near it (Mahalanobis > ``inject_distance`` on the pose)
+        and it fits the silhouette better than all of them by ``margin``: a recovery the
+        filter's own linearisation cannot make. It takes the most probable hypothesis'
+        covariance, with the first frame's pose spread, and its weight; the update then
+        judges it. Rows with ``e_c = inf`` are left alone."""
         cfg, model = self.config, self.model
         L = model.layout
         B, H, n = hs.mean.shape
         dev = hs.mean.device
-        c = res.x[:, 0]  # (B, n)
+        consider = torch.isfinite(e_c)
+        if not bool(consider.any()):
+            return hs, consider
         with torch.no_grad():
             e_h = self.matcher.energy(hs.mean, target)  # (B, H)
         e_h = torch.where(hs.active, e_h, torch.inf)
@@ -228,8 +243,8 @@ class SilhouetteTracker:
             Pp + 1e-9 * torch.eye(len(idx), dtype=Pp.dtype, device=dev),
             diff.unsqueeze(-1)))[..., 0, 0]
         d2 = torch.where(hs.active, d2, torch.inf)
-        go = (d2.amin(1) > cfg.inject_distance ** 2) & (
-            res.energy[:, 0] < e_h.amin(1) - cfg.inject_below_energy)  # (B,)
+        go = consider & (d2.amin(1) > cfg.inject_distance ** 2) & (
+            e_c < e_h.amin(1) - margin)  # (B,)
         if not bool(go.any()):
             return hs, go
         best = hs.best
@@ -254,6 +269,34 @@ class SilhouetteTracker:
         logw = torch.where(active, logw, -torch.inf)
         logw = logw - torch.logsumexp(logw, 1, keepdim=True)
         return HypothesisSet(mean, covs, active, logw), go
+
+    def _redetect(self, hs: HypothesisSet, res: CoarseResult, feats: HandFeatures, target,
+                  g: torch.Generator, dtype, secs: dict) -> tuple[HypothesisSet, CoarseResult]:
+        """The global first-frame search for the sequences whose coarse match stays poor; a
+        clearly better find replaces their coarse candidates and joins their hypotheses."""
+        cfg = self.config
+        lost = (res.energy[:, 0] > cfg.redetect_energy).nonzero().flatten()
+        if lost.numel() == 0:
+            return hs, res
+        B = res.x.shape[0]
+        shape = hs.mean[lost, hs.best[lost]][:, self.model.layout.shape].to(dtype)
+        glob = self.initialise(feats[lost], subset_target(target, lost), g, dtype, shape=shape,
+                               candidates=cfg.redetect_candidates)
+        better = glob.energy[:, 0] < res.energy[lost, 0] - cfg.redetect_margin
+        secs["redetected"] = secs.get("redetected", 0) + int(lost.numel())
+        if not bool(better.any()):
+            return hs, res
+        rows, found = lost[better], glob.x[better]
+        K = min(res.x.shape[1], found.shape[1])
+        x, e, s = res.x.clone(), res.energy.clone(), res.log_score.clone()
+        x[rows, :K], e[rows, :K], s[rows, :K] = found[:, :K], glob.energy[better, :K], \
+            glob.log_score[better, :K]
+        c = torch.zeros(B, x.shape[-1], dtype=x.dtype)
+        e_c = torch.full((B,), torch.inf, dtype=e.dtype)
+        c[rows], e_c[rows] = found[:, 0], glob.energy[better, 0]
+        hs, injected = self._inject(hs, c.to(hs.mean), e_c, target, cfg.redetect_margin)
+        secs["recovered"] = secs.get("recovered", 0) + int(injected.sum())
+        return hs, CoarseResult(x, s, e, res.evaluated)
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
@@ -345,11 +388,17 @@ class SilhouetteTracker:
                     better = blk.energy[:, 0] < res.energy[:, 0]
                     res.x[:, 0] = torch.where(better[:, None], blk.x[:, 0], res.x[:, 0])
                     res.energy[:, 0] = torch.where(better, blk.energy[:, 0], res.energy[:, 0])
+                if cfg.redetect_energy > 0:
+                    # its own draws, the same whichever sequences are lost: a sequence's
+                    # result does not depend on the others in its batch
+                    g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
+                    hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)
             if cfg.inject_below_energy > 0 and t > 0:
-                hs, injected = self._inject(hs, res, target)
+                hs, injected = self._inject(hs, res.x[:, 0], res.energy[:, 0], target,
+                                            cfg.inject_below_energy)
                 secs["injected"] = secs.get("injected", 0) + int(injected.sum())
             start = res.x[:, 0] if cfg.start_at_coarse else None
             hs, info = self.filter.correct(hs, sobs.y, sobs.visible, sobs.std ** 2, start)

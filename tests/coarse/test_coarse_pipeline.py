@@ -154,7 +154,6 @@ def test_injection_of_a_far_better_coarse_candidate(model, clip):
     takes a free slot with the best hypothesis' weight; a near one does not."""
     from dataclasses import replace
 
-    from torchhand.coarse.search import CoarseResult
     from torchhand.tracker.hypotheses import HypothesisSet
 
     x, masks = clip
@@ -170,13 +169,13 @@ def test_injection_of_a_far_better_coarse_candidate(model, clip):
     hs = HypothesisSet.from_belief(wrong, cov, 4)
     truth = x[:, 1:2].clone()
     e = tr.matcher.energy(truth, target)
-    out, go = tr._inject(hs, CoarseResult(truth, -e / 0.02, e, torch.ones(3)), target)
+    out, go = tr._inject(hs, truth[:, 0], e[:, 0], target, 0.01)
     assert go.all() and (out.n_live == 2).all()
     torch.testing.assert_close(out.mean[:, 1, L.theta], x[:, 1, L.theta])
     torch.testing.assert_close(out.log_weight[:, :2].exp(), torch.full((3, 2), 0.5,
                                                                        dtype=torch.float64))
     near = HypothesisSet.from_belief(x[:, 1], cov, 4)
-    out2, go2 = tr._inject(near, CoarseResult(truth, -e / 0.02, e, torch.ones(3)), target)
+    out2, go2 = tr._inject(near, truth[:, 0], e[:, 0], target, 0.01)
     assert not go2.any() and (out2.n_live == 1).all()
 
 
@@ -218,3 +217,44 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     assert (out.n_live >= 1).all()
     v = model.constraints.violation(out.mean.reshape(-1, model.n).double().numpy())
     assert v.max() < 1.0  # degrees / px: truncation keeps the estimate (nearly) inside
+
+
+def test_a_lost_track_is_found_again_by_the_global_search(model):
+    """A belief far off the silhouette (palm turned 70°, fingers curled): with re-detection
+    the global search finds the hand again and its find joins the hypotheses; without it the
+    track stays lost. A sequence's result does not depend on the other, lost, one beside it."""
+    from dataclasses import replace
+
+    from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
+    from torchhand.tracker.hypotheses import HypothesisSet
+
+    L = model.layout
+    yaw = torch.tensor([0.0, math.radians(30.0), 0.0], dtype=F64)
+    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=F64), axis_angle_to_quat(yaw))
+    x = synthesize_motion(model, model.rough_shape().expand(2, -1), 5,
+                          torch.Generator().manual_seed(4),
+                          Motion(scale=0.8, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
+                                 flexion_fraction=1 / 3))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
+    cfg = replace(_small_config(), redetect_energy=0.25, redetect_candidates=384)
+    mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape(), cfg.tracker)
+    mean[:, L.shape] = x[:, 0, L.shape]
+    off = axis_angle_to_quat(torch.tensor([0.0, math.radians(70.0), 0.0], dtype=F64))
+    mean[0, L.q] = quat_mul(mean[0, L.q], off)  # sequence 0 starts lost
+    mean[0, L.theta] = project_to_constraints(model, mean[:1] + 0.9)[0, L.theta]
+    hs = HypothesisSet.from_belief(mean.float(), cov.float(), cfg.tracker.hypotheses)
+
+    def err(track, b):
+        e = track.mean[b, -2:, L.theta].double() - x[b, -2:, L.theta]
+        return float(torch.rad2deg(e).pow(2).mean().sqrt())  # RMS, last two frames
+
+    found = SilhouetteTracker(model, cfg).track(masks[:, 1:], initial=hs)
+    lost = SilhouetteTracker(model, replace(cfg, redetect_energy=0.0)).track(masks[:, 1:],
+                                                                            initial=hs)
+    assert found.seconds.get("recovered", 0) >= 1 and "redetected" not in lost.seconds
+    assert err(found, 0) < 15 < err(lost, 0)
+    assert found.coarse_energy[0, -1] < lost.coarse_energy[0, -1] - 0.05
+    alone = SilhouetteTracker(model, cfg).track(
+        masks[1:, 1:], initial=HypothesisSet(hs.mean[1:], hs.cov[1:], hs.active[1:],
+                                              hs.log_weight[1:]))
+    torch.testing.assert_close(alone.mean[0], found.mean[1], rtol=1e-4, atol=1e-3)

@@ -150,3 +150,20 @@ def test_threaded_extraction_equals_serial():
         assert torch.equal(torch.nan_to_num(v), torch.nan_to_num(b.tensors()[k])), k
     with pytest.raises(ValueError, match="workers"):
         FeatureConfig(workers=-1)
+
+
+def test_features_of_a_subset_of_images_by_index_tensor():
+    hand = draw(two_finger()).astype(np.uint8)
+    m = np.zeros((3,) + hand.shape, np.uint8)
+    m[0] = hand
+    m[2, 30:90, 40:100] = 1  # a blob, no fingers
+    feats = extract_features(m)
+    for idx in (torch.tensor([2, 0]), torch.tensor([True, False, True])):
+        sub = feats[idx]
+        order = [2, 0] if idx.dtype != torch.bool else [0, 2]
+        assert len(sub) == 2
+        for k, v in sub.tensors().items():
+            torch.testing.assert_close(v, getattr(feats, k)[order], equal_nan=True, msg=k)
+        assert all(a is feats.contours[j] for a, j in zip(sub.contours, order))
+    with pytest.raises(IndexError, match="index tensor"):
+        feats[torch.zeros(2, 2, dtype=torch.long)]

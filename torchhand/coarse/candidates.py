@@ -122,7 +122,7 @@ def initial_candidates(model: HandModel, wrist: Tensor, direction: Tensor, scale
     Args:
         wrist: (B, 2) image point of the wrist; direction: (B, 2) unit wrist -> fingers;
         scale: (B,) image px per model px.
-        shape: (S + 3,) the rough shape (default: the model file's).
+        shape: (S + 3,) or (B, S + 3) the shape (default: the model file's rough shape).
         base_quat: the model's pose with the palm facing the camera and the fingers pointing
             up in the image (image y down).
 
@@ -156,5 +156,6 @@ def initial_candidates(model: HandModel, wrist: Tensor, direction: Tensor, scale
     x[..., L.t] = wrist[:, None] + shift[None]
     x[..., L.q] = q
     x[..., L.theta] = theta[None].expand(B, N, -1)
-    x[..., L.shape] = shape.to(dt).to(dev)
+    shape = shape.to(dt).to(dev)
+    x[..., L.shape] = shape[:, None] if shape.dim() == 2 else shape
     return project_to_constraints(model, x)

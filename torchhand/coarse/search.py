@@ -146,7 +146,7 @@ class CoarseMatcher:
             if todo.numel() == 0 or hi <= lo:
                 break
             xs = x[todo, lo:hi]
-            sub = _subset(target, todo)
+            sub = subset_target(target, todo)
             with torch.no_grad():
                 e = self.energy(xs, sub)  # (b, hi - lo)
             score = -e / c.temperature + log_prior[todo, lo:hi]
@@ -298,7 +298,7 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
                         torch.full((B,), evaluated[0], dtype=torch.long, device=start.device))
 
 
-def _subset(target: Target, rows: Tensor) -> Target:
+def subset_target(target: Target, rows: Tensor) -> Target:
     """The target of sequences ``rows``."""
     if rows.numel() == target.B:
         return target

@@ -136,8 +136,15 @@ class HandFeatures:
         return HandFeatures(**{k: v.to(device) for k, v in self.tensors().items()},
                             contours=self.contours)
 
-    def __getitem__(self, i: int | slice) -> HandFeatures:
-        """Images ``i`` (a slice, or one index kept as a batch of one)."""
+    def __getitem__(self, i) -> HandFeatures:
+        """Images ``i``: a slice, a 1-D index tensor, or one index kept as a batch of one."""
+        if isinstance(i, Tensor):
+            if i.dim() != 1 or i.dtype not in (torch.int64, torch.int32, torch.bool):
+                raise IndexError(f"expected a 1-D integer or bool index tensor, got {i.dtype} "
+                                 f"shaped {tuple(i.shape)}.")
+            idx = i.nonzero().flatten() if i.dtype == torch.bool else i.long()
+            return HandFeatures(**{k: v[idx] for k, v in self.tensors().items()},
+                                contours=[self.contours[int(j)] for j in idx])
         sl = slice(i, i + 1) if isinstance(i, int) else i
         if isinstance(i, int) and not -len(self.contours) <= i < len(self.contours):
             raise IndexError(f"image index {i} out of range for {len(self.contours)} images.")
