@@ -85,7 +85,7 @@ class PipelineConfig:
     0.02 rescued some sequences from the true start and lost others, on balance no gain)."""
     inject_distance: float = 4.0
     """Mahalanobis distance (pose) beyond which a coarse candidate counts as far."""
-    redetect_energy: float = 0.28
+    redetect_energy: float = 0.24
     """tracked frames: where the best coarse energy stays above this (the tracked pose no
     longer explains the silhouette: the track is lost), the first frame's global search runs
     again for that sequence, with its current shape (0: never)."""

@@ -26,6 +26,11 @@ scale: 0.8
 # frames per sequence in which one finger is hidden.
 hidden_frames: 3
 
+# each flexion joint sweeps from straight over this fraction of its range (0-30° of 0-90°): the
+# fingers stay visible, except in the hidden_frames where one is hidden. 1 sweeps limit to
+# limit, which curls the fingers onto the palm half the time.
+flexion_fraction: 0.3333333333333333
+
 # base seed of motion, occlusions and rendering.
 seed: 0
 
@@ -192,6 +197,12 @@ pipeline:
   # tracked frames: joint draws per finger, half around the best candidate and half anywhere
   # inside the limits (0: none).
   track_block_draws: 32
+  # joint configurations per finger in the table that protrusion-guided proposals are picked
+  # from (0: none): every model finger is tried on every seen protrusion in the coordinate
+  # search.
+  proposal_configs: 1024
+  # configurations proposed per (finger, protrusion).
+  proposals_per_protrusion: 2
   # px: the silhouette boundary as an observation (model outline samples against the mask's
   # signed distance); 0 switches it off.
   contour_std: 1.5
@@ -206,6 +217,15 @@ pipeline:
   inject_below_energy: 0.0
   # Mahalanobis distance (pose) beyond which a coarse candidate counts as far.
   inject_distance: 4.0
+  # tracked frames: where the best coarse energy stays above this (the tracked pose no longer
+  # explains the silhouette: the track is lost), the first frame's global search runs again
+  # for that sequence, with its current shape (0: never).
+  redetect_energy: 0.24
+  # global candidates per lost sequence (the first frame has coarse.init_candidates).
+  redetect_candidates: 1024
+  # the global search's best replaces the coarse match, and joins the hypotheses, when its
+  # energy is lower than the tracked one's by this.
+  redetect_margin: 0.03
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true
