@@ -4,7 +4,8 @@
     python scripts/bench_track.py --json OUT.json [--quick]
 
 (``scripts/bench_render.py`` runs the same measurement and merges its keys.) Sequences of the
-two_finger model rendered by OpenCV (240×320); the tracker continues from a
+two_finger model in the silhouette experiment's motion and view, rendered by OpenCV
+(240×320); the tracker continues from a
 belief at the first frame (the first-frame search is a one-off and timed apart), then tracks
 ``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256``, ``rows``.
@@ -22,7 +23,8 @@ import time
 import torch
 
 from torchhand.model import load_model
-from torchhand.synth import Motion, render_masks, synthesize_motion
+from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
+from torchhand.synth import render_masks, synthesize_motion
 from torchhand.track import PipelineConfig, SilhouetteTracker
 from torchhand.tracker import initial_belief
 from torchhand.tracker.hypotheses import HypothesisSet
@@ -31,8 +33,11 @@ from torchhand.tracker.hypotheses import HypothesisSet
 def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> dict:
     L = model.layout
     g = torch.Generator().manual_seed(B)
-    x = synthesize_motion(model, model.rough_shape().expand(B, -1), frames + 1, g,
-                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    # the silhouette experiment's motion over its 55 frames, of which the first frames + 1
+    # (drawn over frames + 1 alone, a sweep would cross a joint's range in two frames)
+    exp = SilhouetteExperiment()
+    x = synthesize_motion(model, model.rough_shape().expand(B, -1), max(exp.frames, frames + 1),
+                          g, experiment_motion(exp))[:, : frames + 1]
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=1))
     tracker = SilhouetteTracker(model, cfg)
     mean, cov = initial_belief(model, x[:, 0, L.pose].float(), model.rough_shape().float(),

@@ -89,8 +89,12 @@ class PipelineConfig:
     """tracked frames: where the best coarse energy stays above this (the tracked pose no
     longer explains the silhouette: the track is lost), the first frame's global search runs
     again for that sequence, with its current shape (0: never)."""
-    redetect_candidates: int = 1024
-    """global candidates per lost sequence (the first frame has ``coarse.init_candidates``)."""
+    redetect_every: int = 4
+    """a sequence is searched again at most once in this many frames (bounds the cost where
+    a view keeps every match poor)."""
+    redetect_candidates: int = 512
+    """global candidates per lost sequence (the first frame has ``coarse.init_candidates``);
+    the search after them is quick: half the starts, one round, no gradient refinement."""
     redetect_margin: float = 0.03
     """the global search's best replaces the coarse match, and joins the hypotheses, when
     its energy is lower than the tracked one's by this."""
@@ -164,10 +168,13 @@ class SilhouetteTracker:
 
     def initialise(self, feats: HandFeatures, target, generator: torch.Generator,
                    dtype=torch.float32, shape: Tensor | None = None,
-                   candidates: int | None = None) -> CoarseResult:
+                   candidates: int | None = None, quick: bool = False) -> CoarseResult:
         """The first frame's coarse candidates from the features and the rough model (or
-        ``shape`` (B, S + 3), e.g. a lost track's learnt shape)."""
+        ``shape`` (B, S + 3), e.g. a lost track's learnt shape). ``quick``: half the starts,
+        one round of the coordinate search and no gradient refinement (a re-detection, where
+        the filter's update refines)."""
         cfg = self.config
+        n_starts = max(1, cfg.init_starts // 2) if quick else cfg.init_starts
         wrist, u, scale = self._rough_placement(feats, dtype)
         N = candidates or cfg.coarse.init_candidates
         # a few sizes around the area estimate, the wrist ± a few px: all in the draws
@@ -175,25 +182,25 @@ class SilhouetteTracker:
                                           shape=shape)
                        for f in (0.85, 1.0, 1.15)], 1).to(dtype)
         res = self.matcher.select(x, torch.zeros(x.shape[:2], dtype=dtype), target,
-                                  keep=max(cfg.init_starts, cfg.coarse.keep))
-        starts = res.x[:, : cfg.init_starts]
+                                  keep=max(n_starts, cfg.coarse.keep))
+        starts = res.x[:, : n_starts]
         q = starts[:, 0, self.model.layout.q]
         pose_std = torch.cat([torch.full((len(q), 2), cfg.init_shift_std_px, dtype=dtype),
                               q.norm(dim=-1, keepdim=True).expand(-1, 4) * cfg.init_quat_rel_std],
                              -1)
         blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator,
-                           rounds=cfg.init_rounds, pose_std=pose_std,
+                           rounds=1 if quick else cfg.init_rounds, pose_std=pose_std,
                            proposals=self._propose(starts, feats))
-        merged = CoarseResult(torch.cat([blk.x, res.x[:, cfg.init_starts:]], 1),
-                              torch.cat([blk.log_score, res.log_score[:, cfg.init_starts:]], 1),
-                              torch.cat([blk.energy, res.energy[:, cfg.init_starts:]], 1),
+        merged = CoarseResult(torch.cat([blk.x, res.x[:, n_starts:]], 1),
+                              torch.cat([blk.log_score, res.log_score[:, n_starts:]], 1),
+                              torch.cat([blk.energy, res.energy[:, n_starts:]], 1),
                               res.evaluated + blk.evaluated)
         order = merged.log_score.argsort(1, descending=True)[:, : cfg.coarse.keep]
         n = x.shape[-1]
         kept = CoarseResult(merged.x.gather(1, order[..., None].expand(-1, -1, n)),
                             merged.log_score.gather(1, order), merged.energy.gather(1, order),
                             merged.evaluated)
-        return self.matcher.refine(kept, target)
+        return kept if quick else self.matcher.refine(kept, target)
 
     def _initial_set(self, res: CoarseResult) -> HypothesisSet:
         """The best coarse candidates as the first hypotheses, with the prior's spread."""
@@ -271,17 +278,22 @@ class SilhouetteTracker:
         return HypothesisSet(mean, covs, active, logw), go
 
     def _redetect(self, hs: HypothesisSet, res: CoarseResult, feats: HandFeatures, target,
-                  g: torch.Generator, dtype, secs: dict) -> tuple[HypothesisSet, CoarseResult]:
+                  g: torch.Generator, dtype, secs: dict, wait: Tensor
+                  ) -> tuple[HypothesisSet, CoarseResult]:
         """The global first-frame search for the sequences whose coarse match stays poor; a
-        clearly better find replaces their coarse candidates and joins their hypotheses."""
+        clearly better find replaces their coarse candidates and joins their hypotheses.
+        ``wait`` (B,) frames until each sequence may be searched again, updated in place."""
         cfg = self.config
-        lost = (res.energy[:, 0] > cfg.redetect_energy).nonzero().flatten()
+        due = (res.energy[:, 0] > cfg.redetect_energy) & (wait <= 0)
+        wait -= 1
+        lost = due.nonzero().flatten()
         if lost.numel() == 0:
             return hs, res
+        wait[lost] = cfg.redetect_every - 1
         B = res.x.shape[0]
         shape = hs.mean[lost, hs.best[lost]][:, self.model.layout.shape].to(dtype)
         glob = self.initialise(feats[lost], subset_target(target, lost), g, dtype, shape=shape,
-                               candidates=cfg.redetect_candidates)
+                               candidates=cfg.redetect_candidates, quick=True)
         better = glob.energy[:, 0] < res.energy[lost, 0] - cfg.redetect_margin
         secs["redetected"] = secs.get("redetected", 0) + int(lost.numel())
         if not bool(better.any()):
@@ -361,6 +373,7 @@ class SilhouetteTracker:
         if hs is not None and hs.mean.shape[0] != B:
             raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
                              f"{hs.mean.shape[0]}")
+        wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         for t in range(T):
             t0 = time.perf_counter()
             feats = extract_features(masks[:, t], cfg.features)
@@ -392,7 +405,7 @@ class SilhouetteTracker:
                     # its own draws, the same whichever sequences are lost: a sequence's
                     # result does not depend on the others in its batch
                     g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
-                    hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs)
+                    hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs, wait)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

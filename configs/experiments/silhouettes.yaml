@@ -221,8 +221,12 @@ pipeline:
   # explains the silhouette: the track is lost), the first frame's global search runs again
   # for that sequence, with its current shape (0: never).
   redetect_energy: 0.24
-  # global candidates per lost sequence (the first frame has coarse.init_candidates).
-  redetect_candidates: 1024
+  # a sequence is searched again at most once in this many frames (bounds the cost where a
+  # view keeps every match poor).
+  redetect_every: 4
+  # global candidates per lost sequence (the first frame has coarse.init_candidates); the
+  # search after them is a quick one: half the starts, one round, no gradient refinement.
+  redetect_candidates: 512
   # the global search's best replaces the coarse match, and joins the hypotheses, when its
   # energy is lower than the tracked one's by this.
   redetect_margin: 0.03

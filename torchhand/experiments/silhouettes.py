@@ -38,7 +38,8 @@ from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
 
-__all__ = ["SilhouetteExperiment", "run_silhouette_experiment", "users_for"]
+__all__ = ["SilhouetteExperiment", "experiment_motion", "run_silhouette_experiment",
+           "users_for"]
 
 
 def users_for(model) -> dict[str, tuple[float, ...]]:
@@ -104,6 +105,15 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "finite": bool(torch.isfinite(track.mean).all())}
 
 
+def experiment_motion(exp: SilhouetteExperiment) -> Motion:
+    """The experiment's motion: the three-quarter view, fingers kept visible."""
+    yaw = torch.tensor([0.0, math.radians(exp.yaw_deg), 0.0], dtype=torch.float64)
+    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
+                    axis_angle_to_quat(yaw))
+    return Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
+                  flexion_fraction=exp.flexion_fraction)
+
+
 def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment(),
                               progress=None) -> dict:
     out: dict = {}
@@ -115,12 +125,7 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
                             for v in users.values()])
         B = shapes.shape[0]
         g = torch.Generator().manual_seed(exp.seed + 100 * mi)
-        yaw = torch.tensor([0.0, math.radians(exp.yaw_deg), 0.0], dtype=torch.float64)
-        base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
-                        axis_angle_to_quat(yaw))
-        motion = Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
-                        flexion_fraction=exp.flexion_fraction)
-        x = synthesize_motion(model, shapes, exp.frames, g, motion)
+        x = synthesize_motion(model, shapes, exp.frames, g, experiment_motion(exp))
         hide = pick_occlusions(B, exp.frames, len(model.spec.fingers),
                                per_sequence=exp.hidden_frames, seed=exp.seed + 1)
         masks = render_masks(model, x, exp.height, exp.width, seed=exp.seed + 2, hide=hide)
