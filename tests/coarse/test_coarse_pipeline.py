@@ -236,7 +236,8 @@ def test_a_lost_track_is_found_again_by_the_global_search(model):
                           Motion(scale=0.8, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
                                  flexion_fraction=1 / 3))
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
-    cfg = replace(_small_config(), redetect_energy=0.25, redetect_candidates=384)
+    cfg = replace(_small_config(), redetect_energy=0.25, redetect_candidates=768,
+                  redetect_every=1)
     mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape(), cfg.tracker)
     mean[:, L.shape] = x[:, 0, L.shape]
     off = axis_angle_to_quat(torch.tensor([0.0, math.radians(70.0), 0.0], dtype=F64))
@@ -258,3 +259,14 @@ def test_a_lost_track_is_found_again_by_the_global_search(model):
         masks[1:, 1:], initial=HypothesisSet(hs.mean[1:], hs.cov[1:], hs.active[1:],
                                               hs.log_weight[1:]))
     torch.testing.assert_close(alone.mean[0], found.mean[1], rtol=1e-4, atol=1e-3)
+
+
+def test_re_detection_waits_redetect_every_frames(model, clip):
+    """A sequence whose match stays poor is searched again once in redetect_every frames."""
+    from dataclasses import replace
+
+    _, masks = clip
+    cfg = replace(_small_config(), redetect_energy=1e-6, redetect_candidates=96)
+    counts = {k: SilhouetteTracker(model, replace(cfg, redetect_every=k)).track(
+        torch.from_numpy(masks)).seconds["redetected"] for k in (1, 2)}
+    assert counts == {1: 3 * 3, 2: 3 * 2}  # 3 sequences, tracked frames 2..4

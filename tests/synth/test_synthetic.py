@@ -208,3 +208,27 @@ def test_zero_noise_gives_clean_observations():
     m = model("two_finger")
     b = synthesize(m, shapes(m, 2), 6, seed=0, point_std=0.0, angle_std_deg=0.0, rho_std=0.0)
     assert_close(b.y, b.y_clean, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_flexion_fraction_keeps_the_fingers_near_straight(name):
+    """Flexion joints (those carrying a link) stay in [lo, lo + f (hi - lo)] and reach most of
+    it; abductions keep their full sweep; a fraction outside (0, 1] is refused."""
+    from torchhand.synth import synthesize_motion
+    m = model(name)
+    L = m.layout
+    lo, hi = m.joint_limits()
+    flex = torch.tensor([j.link is not None for f in m.spec.fingers for j in f.joints])
+    f = 1 / 3
+    x = synthesize_motion(m, shapes(m, 16), 55, torch.Generator().manual_seed(0),
+                          Motion(flexion_fraction=f))
+    th = x[..., L.theta]
+    top = lo + f * (hi - lo)
+    assert (th[..., flex] >= lo[flex] - 1e-9).all() and (th[..., flex] <= top[flex] + 1e-9).all()
+    reach = (th[..., flex].amax((0, 1)) - lo[flex]) / (top[flex] - lo[flex])
+    assert (reach > 0.8).all(), reach
+    full = synthesize_motion(m, shapes(m, 16), 55, torch.Generator().manual_seed(0), Motion())
+    torch.testing.assert_close(th[..., ~flex], full[..., L.theta][..., ~flex], rtol=0,
+                               atol=1e-12)  # the same draws: abductions as before
+    with pytest.raises(ValueError, match="flexion_fraction"):
+        synthesize_motion(m, shapes(m, 2), 5, torch.Generator(), Motion(flexion_fraction=0.0))

@@ -26,19 +26,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..synth.rotation import quat_mul
+
 __all__ = ["MirrorSymmetry", "mirror_symmetry"]
 
 _QZ = (0.0, 0.0, 0.0, 1.0)  # R_z(π)
 _QX = (0.0, 1.0, 0.0, 0.0)  # R_x(π)
-
-
-def _qmul(a: Tensor, b: Tensor) -> Tensor:
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([aw * bw - ax * bx - ay * by - az * bz,
-                        aw * bx + ax * bw + ay * bz - az * by,
-                        aw * by - ax * bz + ay * bw + az * bx,
-                        aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
 @dataclass(frozen=True)
@@ -63,7 +56,7 @@ class MirrorSymmetry:
         q = x[..., self.q]
         qz = torch.tensor(_QZ, dtype=x.dtype, device=x.device).expand_as(q)
         qx = torch.tensor(_QX, dtype=x.dtype, device=x.device).expand_as(q)
-        out[..., self.q] = _qmul(_qmul(qz, q), qx)
+        out[..., self.q] = quat_mul(quat_mul(qz, q), qx)
         return out
 
 
