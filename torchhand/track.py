@@ -74,7 +74,10 @@ class PipelineConfig:
     """configurations proposed per (finger, protrusion)."""
     contour_std: float = 1.5
     """px: the silhouette boundary as an observation (model outline samples against the
-    mask's signed distance); 0 switches it off."""
+    mask's signed distance); 0 switches it off. Per sample, as if samples were independent,
+    which they are not: 3 px gives more honest shape intervals (r13 within ±2σ 0.48 / 0.57 ->
+    0.81 / 0.68 in the silhouette experiment) at a worse joint RMSE (7.3 / 7.7° -> 8.9 /
+    8.1°)."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
