@@ -25,9 +25,10 @@ import torch
 from torch import Tensor
 
 from .coarse.candidates import initial_candidates, pose_index, prior_candidates
-from .coarse.proposals import FingerProposals
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
-from .coarse.search import CoarseConfig, CoarseMatcher, CoarseResult, subset_target, block_search
+from .coarse.proposals import FingerProposals
+from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
+                            subset_target)
 from .core import check_shape
 from .features import FeatureConfig, HandFeatures, extract_features
 from .features.distance import SignedDistance
