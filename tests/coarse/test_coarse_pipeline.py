@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-
-
 import math
 
 import cv2
@@ -11,8 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from torchhand.coarse.candidates import (normal_draws, pose_index, prior_candidates,
-                                         project_to_constraints)
+from torchhand.coarse.candidates import (
+    normal_draws,
+    pose_index,
+    prior_candidates,
+    project_to_constraints,
+)
 from torchhand.coarse.correspondence import FingerTable, SilhouetteObservations
 from torchhand.coarse.search import CoarseConfig, CoarseMatcher, downsample_masks
 from torchhand.features import extract_features
@@ -22,11 +24,6 @@ from torchhand.track import PipelineConfig, SilhouetteTracker
 from torchhand.tracker import initial_belief
 
 F64 = torch.float64
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model("two_finger")
 
 
 @pytest.fixture(scope="module")
@@ -225,16 +222,17 @@ def test_a_lost_track_is_found_again_by_the_global_search(model):
     track stays lost. A sequence's result does not depend on the other, lost, one beside it."""
     from dataclasses import replace
 
+    from torchhand.experiments.silhouettes import (
+        SilhouetteExperiment,
+        experiment_motion,
+    )
     from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
     from torchhand.tracker.hypotheses import HypothesisSet
 
     L = model.layout
-    yaw = torch.tensor([0.0, math.radians(30.0), 0.0], dtype=F64)
-    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=F64), axis_angle_to_quat(yaw))
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 5,
                           torch.Generator().manual_seed(4),
-                          Motion(scale=0.8, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
-                                 flexion_fraction=1 / 3))
+                          experiment_motion(SilhouetteExperiment(yaw_deg=30.0)))
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
     cfg = replace(_small_config(), redetect_energy=0.25, redetect_candidates=768,
                   redetect_every=1)

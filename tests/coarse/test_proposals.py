@@ -9,29 +9,21 @@ import torch
 
 from torchhand.coarse.proposals import FingerProposals
 from torchhand.coarse.search import CoarseConfig, CoarseMatcher, block_search
+from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
 from torchhand.features import extract_features
 from torchhand.model import load_model
-from torchhand.synth import Motion, render_masks, synthesize_motion
-from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
+from torchhand.synth import render_masks, synthesize_motion
 
 F64 = torch.float64
 
 
 @pytest.fixture(scope="module")
-def two():
-    return load_model("two_finger")
-
-
-@pytest.fixture(scope="module")
-def scene(two):
+def scene(model):
     """Three-quarter views of two_finger with visible fingers, and their masks."""
-    yaw = torch.tensor([0.0, math.radians(30.0), 0.0], dtype=F64)
-    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=F64), axis_angle_to_quat(yaw))
-    x = synthesize_motion(two, two.rough_shape().expand(4, -1), 6,
+    x = synthesize_motion(model, model.rough_shape().expand(4, -1), 6,
                           torch.Generator().manual_seed(5),
-                          Motion(scale=0.8, base_quat=tuple(base.tolist()),
-                                 wrist=(160.0, 215.0), flexion_fraction=1 / 3))[:, -1]
-    masks = render_masks(two, x[:, None], 240, 320, seed=0, ragged=False)[:, 0]
+                          experiment_motion(SilhouetteExperiment(yaw_deg=30.0)))[:, -1]
+    masks = render_masks(model, x[:, None], 240, 320, seed=0, ragged=False)[:, 0]
     return x, masks
 
 
@@ -59,20 +51,20 @@ def test_table_keypoints_equal_the_kinematics(name):
     assert m.constraints.violation(table.numpy()).max() < 1e-6  # inside the pose constraints
 
 
-def test_each_finger_gets_a_proposal_on_its_protrusion(two, scene):
+def test_each_finger_gets_a_proposal_on_its_protrusion(model, scene):
     x, masks = scene
     feats = extract_features(masks)
-    fp = FingerProposals(two, configs=2048)
+    fp = FingerProposals(model, configs=2048)
     theta, valid = fp.propose(x, feats, per_protrusion=2)
     B, F, M, J = theta.shape
     assert (B, F, J) == (4, 2, 4) and valid.shape == (B, F, M)
     assert torch.equal(valid[:, 0], feats.valid.repeat_interleave(2, 1))
     # the proposals' fingertips at the true palm pose, against the true fingertips
-    tips = two.keypoints_2d(x)[:, [k[-1] for k in fp.kp]]  # (B, F, 2)
+    tips = model.keypoints_2d(x)[:, fp.kp[:, -1]]  # (B, F, 2)
     for f in range(F):
         xs = x[:, None].expand(B, M, -1).clone()
         xs[..., fp.cols[f]] = theta[:, f]
-        pt = two.keypoints_2d(xs.reshape(B * M, -1))[:, fp.kp[f][-1]].reshape(B, M, 2)
+        pt = model.keypoints_2d(xs.reshape(B * M, -1))[:, fp.kp[f][-1]].reshape(B, M, 2)
         d = (pt - tips[:, f, None]).norm(dim=-1).masked_fill(~valid[:, f], math.inf)
         seen = (feats.tip[:, :, None].to(F64) - tips[:, None]).norm(dim=-1).amin(1) < 4
         assert (d.amin(1)[seen[:, f]] < 6.0).all(), d.amin(1)
@@ -81,21 +73,21 @@ def test_each_finger_gets_a_proposal_on_its_protrusion(two, scene):
     assert torch.equal(th2[:, 1], theta) and torch.equal(va2[:, 0], valid)
 
 
-def test_the_search_moves_a_misplaced_finger_onto_its_protrusion(two, scene):
+def test_the_search_moves_a_misplaced_finger_onto_its_protrusion(model, scene):
     """Finger 2 starts on finger 1's place; random draws around it miss, a proposal does not."""
     x, masks = scene
     feats = extract_features(masks)
-    L = two.layout
+    L = model.layout
     cols1 = [L.index(f"theta1{j}") for j in range(4)]
     cols2 = [L.index(f"theta2{j}") for j in range(4)]
     start = x.clone()
     start[:, cols2] = 0.0
     start[:, L.index("theta20")] = 0.0
     start[:, cols2[1:]] = x[:, cols1[1:]] + 0.8  # far off: curled
-    matcher = CoarseMatcher(two, CoarseConfig())
+    matcher = CoarseMatcher(model, CoarseConfig())
     target = matcher.target(torch.as_tensor(masks))
     std = torch.full((4, 8), math.radians(3.0), dtype=F64)
-    fp = FingerProposals(two, configs=2048)
+    fp = FingerProposals(model, configs=2048)
     prop = fp.propose(start[:, None], feats)
     e0 = matcher.energy(start[:, None].float(), target)[:, 0]
     plain = block_search(matcher, start[:, None].float(), target, 8,

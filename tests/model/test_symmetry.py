@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -11,11 +12,15 @@ import pytest
 import torch
 import yaml
 
-from torchhand.experiments.silhouettes import _metrics
+from torchhand.experiments.silhouettes import (
+    SilhouetteExperiment,
+    _metrics,
+    experiment_motion,
+)
 from torchhand.model.hand import load_model
 from torchhand.model.spec import builtin_model_path
 from torchhand.model.symmetry import mirror_symmetry
-from torchhand.synth import Motion, synthesize_motion
+from torchhand.synth import synthesize_motion
 from torchhand.synth.silhouettes import render_masks
 
 
@@ -24,15 +29,11 @@ def two():
     return load_model("two_finger")
 
 
-def _states(model, B=6, T=12, seed=0, yaw_deg=45.0):
-    from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
-    yaw = torch.tensor([0.0, math.radians(yaw_deg), 0.0], dtype=torch.float64)
-    base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
-                    axis_angle_to_quat(yaw))
+def _states(model, B=6, T=12, seed=0):
+    """The silhouette experiment's view, fingers sweeping their full range."""
+    motion = replace(experiment_motion(SilhouetteExperiment()), flexion_fraction=1.0)
     shape = model.rough_shape() * torch.linspace(0.9, 1.1, B, dtype=torch.float64)[:, None]
-    return synthesize_motion(model, shape, T, torch.Generator().manual_seed(seed),
-                             Motion(scale=0.8, base_quat=tuple(base.tolist()),
-                                    wrist=(160.0, 215.0)))
+    return synthesize_motion(model, shape, T, torch.Generator().manual_seed(seed), motion)
 
 
 def test_two_finger_swaps_its_fingers_and_negates_abduction(two):

@@ -56,30 +56,26 @@ class FingerProposals:
         x = project_to_constraints(model, x)
         self.theta = x[:, L.theta]  # (C, J) every finger's joints in one row of the table
         names = model.kinematics.keypoint_names
-        self.kp = [[names.index(k) for k in f.keypoints] for f in spec.fingers]
-        if len({len(f.joints) for f in spec.fingers}) != 1:
-            raise ValueError("FingerProposals: expected every finger to have as many joints")
+        kp = [[names.index(k) for k in f.keypoints] for f in spec.fingers]
+        links = [[L.index(j.link.name) for j in f.joints if j.link] for f in spec.fingers]
+        if len({len(f.joints) for f in spec.fingers}) != 1 or len({len(v) for v in links}) != 1 \
+                or any(len(k) != len(v) + 1 for k, v in zip(kp, links)):
+            raise ValueError("FingerProposals: expected every finger to have as many joints and "
+                             "links, each link ending in a keypoint")
         self.cols = torch.tensor([[L.index(j.name) for j in f.joints] for f in spec.fingers])
-        self.links = [torch.tensor([L.index(j.link.name) for j in f.joints if j.link])
-                      for f in spec.fingers]
-        S = max(len(v) for v in self.links)
-        if any(len(v) != S for v in self.links) or any(len(k) != S + 1 for k in self.kp):
-            raise ValueError("FingerProposals: expected every finger to have the same number "
-                             "of links, each ending in a keypoint")
-        # unit link vectors: keypoints with one link of length 1 per finger, the rest 0
+        self.kp = torch.tensor(kp)  # (F, S + 1) keypoint indices: base, then each link's end
+        self.links = torch.tensor(links)  # (F, S) state indices of the link lengths
+        # unit link vectors: keypoints with link s of every finger of length 1, the rest 0
         zero = x.clone()
         zero[:, L.r] = 0.0
         p0 = model.keypoints_3d(zero)
         D = []
-        for s in range(S):
+        for s in range(self.links.shape[1]):  # S evaluations, once per model
             xs = zero.clone()
-            for lk in self.links:
-                xs[:, lk[s]] = 1.0
-            D.append(model.keypoints_3d(xs) - p0)  # (C, Kp, 3)
-        # d[f, c, s] = the direction of link s of finger f in configuration c
-        self.D = torch.stack([torch.stack([D[s][:, self.kp[f][s + 1]] - D[s][:, self.kp[f][s]]
-                                           for s in range(S)], 1)
-                              for f in range(len(spec.fingers))])  # (F, C, S, 3)
+            xs[:, self.links[:, s]] = 1.0
+            p = model.keypoints_3d(xs) - p0  # (C, Kp, 3)
+            D.append(p[:, self.kp[:, s + 1]] - p[:, self.kp[:, s]])  # (C, F, 3)
+        self.D = torch.stack(D, 2).transpose(0, 1).contiguous()  # (F, C, S, 3)
 
     def keypoints(self, x: Tensor) -> Tensor:
         """(B, n) states -> (B, F, C, S + 1, 2) image keypoints (base, link ends) of every
@@ -87,8 +83,8 @@ class FingerProposals:
         model = self.model
         L = model.layout
         B = x.shape[0]
-        base = model.keypoints_3d(x)[:, [k[0] for k in self.kp]]  # (B, F, 3)
-        r = torch.stack([x[:, lk] for lk in self.links], 1)  # (B, F, S)
+        base = model.keypoints_3d(x)[:, self.kp[:, 0]]  # (B, F, 3)
+        r = x[:, self.links]  # (B, F, S)
         D = self.D.to(x)
         steps = torch.einsum("fcsk,bfs->bfcsk", D, r).cumsum(3)  # (B, F, C, S, 3)
         p = torch.cat([base[:, :, None, None].expand(-1, -1, D.shape[1], 1, 3),
