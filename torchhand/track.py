@@ -30,7 +30,7 @@ from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             subset_target)
 from .core import check_shape
-from .features import FeatureConfig, HandFeatures, extract_features
+from .features import FeatureConfig, FeatureWorkers, HandFeatures
 from .features.distance import SignedDistance
 from .filter.ekf import _update_impl
 from .model.hand import HandModel
@@ -131,6 +131,10 @@ class SilhouetteTracker:
     Args:
         model: the hand model (its rough shape is the starting shape).
         config: settings of every stage.
+
+    The features of batches of 16 masks or more are extracted by worker processes
+    (:class:`~torchhand.features.FeatureWorkers`, ``config.features.workers``), started at the
+    first such batch and kept for later calls; :meth:`close` (or ``with``) stops them.
     """
 
     def __init__(self, model: HandModel, config: PipelineConfig = PipelineConfig()):
@@ -141,6 +145,7 @@ class SilhouetteTracker:
         self.outline = OutlineSamples(model)
         self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
                           if config.proposal_configs else None)
+        self._workers: FeatureWorkers | None = None
 
     def _propose(self, x: Tensor, feats: HandFeatures):
         """Protrusion-guided finger proposals at starts x (B, S, n), or None."""
@@ -364,23 +369,45 @@ class SilhouetteTracker:
             A :class:`SilhouetteTrack`.
         """
         masks = torch.as_tensor(masks)
-        dims = check_shape(masks, "B T H W", name="masks",
-                           hint="B sequences of T binary silhouettes")
-        B, T = dims["B"], dims["T"]
+        B = check_shape(masks, "B T H W", name="masks",
+                        hint="B sequences of T binary silhouettes")["B"]
+        if initial is not None and initial.mean.shape[0] != B:
+            raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
+                             f"{initial.mean.shape[0]}")
+        if self._workers is None:  # started once, kept for the tracker's later calls
+            self._workers = FeatureWorkers(self.config.features)
+        return self._track(masks, self._workers, progress, initial, keep_cov)
+
+    def close(self) -> None:
+        """Stops the feature worker processes (also done at exit)."""
+        if self._workers is not None:
+            self._workers.close()
+            self._workers = None
+
+    def __enter__(self) -> "SilhouetteTracker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
+               keep_cov: bool) -> SilhouetteTrack:
+        B, T = masks.shape[:2]
         cfg = self.config
         dtype = torch.float32
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
                                "fingers", "cov")}
-        hs = initial
-        if hs is not None and hs.mean.shape[0] != B:
-            raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
-                             f"{hs.mean.shape[0]}")
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
+        # a frame's features depend on its masks alone: the workers extract the next frame's
+        # while this process tracks the current one
+        pending = workers.submit(masks[:, 0])
         for t in range(T):
             t0 = time.perf_counter()
-            feats = extract_features(masks[:, t], cfg.features)
+            feats = pending.result()
+            if t + 1 < T:
+                pending = workers.submit(masks[:, t + 1])
             t1 = time.perf_counter()
             target = self.matcher.target(masks[:, t], dtype)
             if hs is None:

@@ -123,6 +123,10 @@ silhouettes:
     refine_lr_px: 1.0
     refine_lr_deg: 2.0
     refine_lr_quat: 0.01
+    # rank candidates with the fused torch.compile kernel (~2.3x the eager rate at 64x64;
+    # compiling costs seconds once per process and needs a C++ compiler; it falls back to
+    # eager, with a warning, where compiling fails).
+    compiled: false
   # noise and gates of the observations taken from silhouette features.
   observation:
     # px, std of a fingertip seen in the silhouette.
@@ -173,9 +177,11 @@ silhouettes:
     peak_prominence: 0.15
     # floating dtype of the result.
     dtype: float32
-    # threads that extract images in parallel (0: one per CPU, at most 8; 1: none). Results do
-    # not depend on it.
-    workers: 0
+    # worker processes that extract the features, ahead of their use (1: none, all in the
+    # calling process; 0: one per CPU, at most 8). More than one needs the calling script's
+    # `if __name__ == "__main__":` guard (spawned workers import it). Results do not depend on
+    # it.
+    workers: 1
   # first frame: joint draws per finger and start in the coordinate search.
   init_block_draws: 48
   # first frame: best global candidates the coordinate search refines.

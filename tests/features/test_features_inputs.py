@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from concurrent.futures.process import BrokenProcessPool
 
 import cv2
 import numpy as np
@@ -11,7 +12,9 @@ import torch
 from features_synth_hands import draw, five_finger, two_finger
 
 from torchhand.core import ShapeError
-from torchhand.features import FeatureConfig, HandFeatures, extract_features
+from torchhand.features import FeatureConfig, FeatureWorkers, HandFeatures, extract_features
+from torchhand.features.cleanup import as_mask_batch
+from torchhand.features.extract import _Pending
 
 H, W = 240, 320
 
@@ -141,15 +144,45 @@ def test_bad_config():
         FeatureConfig(smooth_sigma=0.0)
 
 
-def test_threaded_extraction_equals_serial():
-    masks = np.stack([draw(two_finger()), draw(five_finger()), draw(five_finger(60)),
-                      np.zeros((H, W), np.uint8)] * 3)
-    a = extract_features(masks, FeatureConfig(workers=1))
-    b = extract_features(masks, FeatureConfig(workers=3))
+def _same(a, b):
     for k, v in a.tensors().items():
         assert torch.equal(torch.nan_to_num(v), torch.nan_to_num(b.tensors()[k])), k
+    assert torch.equal(a.masks, b.masks)
+    assert all(np.array_equal(p, q) for p, q in zip(a.contours, b.contours))
+
+
+def test_worker_processes_equal_this_process():
+    """Two spawned workers, batches submitted ahead and split unevenly, give the features of
+    extract_features, image for image; a small batch stays in this process."""
+    masks = np.stack([draw(two_finger()), draw(five_finger()), draw(five_finger(60)),
+                      np.zeros((H, W), np.uint8)] * 3)[:11]
+    want = extract_features(masks)
+    with FeatureWorkers(FeatureConfig(workers=2), min_batch=4) as pool:
+        first, second = pool.submit(masks), pool.submit(masks[::-1].copy())
+        assert first.parts is not None and len(first.parts) == 2
+        _same(first.result(), want)
+        _same(second.result(), extract_features(masks[::-1].copy()))
+        small = pool.submit(masks[:3])
+        assert small.parts is None
+        _same(small.result(), extract_features(masks[:3]))
     with pytest.raises(ValueError, match="workers"):
         FeatureConfig(workers=-1)
+    with pytest.raises(ValueError, match="workers"):
+        FeatureWorkers(workers=-2)
+
+
+def test_dead_workers_fall_back_to_this_process_with_a_warning():
+    class Dead:
+        def result(self):
+            raise BrokenProcessPool("a worker died")
+
+    masks = np.stack([draw(two_finger()), draw(five_finger())] * 2)
+    pool = FeatureWorkers(FeatureConfig(workers=2), min_batch=2)
+    pending = _Pending(as_mask_batch(masks), pool, [Dead()])  # what a dead worker leaves
+    with pytest.warns(RuntimeWarning, match="worker processes failed"):
+        got = pending.result()
+    _same(got, extract_features(masks))
+    assert pool.submit(masks).parts is None  # from now on in this process
 
 
 def test_features_of_a_subset_of_images_by_index_tensor():

@@ -95,11 +95,37 @@ def test_fast_path_hands_off_the_grid_and_float32():
 
 
 @pytest.mark.slow  # torch.compile takes ~20 s; `python -m pytest -m slow` runs it
-def test_compiled_energy_equals_eager(scene):
+@pytest.mark.parametrize("chunk", [None, 1, 5])
+def test_compiled_energy_equals_eager(scene, chunk):
+    """Groups of every size (chunk 1: one hand, groups of one pair padded to two) and a hand
+    off the grid give the eager energies."""
+    m, x, target = scene
+    x = x.clone()
+    x[1, 2, 0] += 5000.0  # no tile reached
+    tgt = prepare_target(target, 3.0, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    with torch.no_grad():
+        want = energy_of_primitives(pr, 2, tgt)
+        got = energy_of_primitives(pr, 2, tgt, compiled=True, chunk=chunk)
+    torch.testing.assert_close(got, want, **TOL[F64])
+
+
+def test_compiled_kernel_falls_back_to_eager_with_a_warning(scene, monkeypatch):
+    """Where compiling fails (no C++ compiler, say), scoring goes on eagerly, warned once."""
+    from torchhand.render import fast
+
+    def broken():
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(fast, "compiled_kernel", broken)
+    monkeypatch.setattr(fast, "_BROKEN", [])
     m, x, target = scene
     tgt = prepare_target(target, 3.0, F64)
     pr = grid_primitives(m, x, 0.5, None)
     with torch.no_grad():
         want = energy_of_primitives(pr, 2, tgt)
-        got = energy_of_primitives(pr, 2, tgt, compiled=True)
+        with pytest.warns(RuntimeWarning, match="compiled kernel failed"):
+            got = energy_of_primitives(pr, 2, tgt, compiled=True)
+        again = energy_of_primitives(pr, 2, tgt, compiled=True)  # no second warning
     torch.testing.assert_close(got, want, **TOL[F64])
+    torch.testing.assert_close(again, want, **TOL[F64])

@@ -58,9 +58,17 @@ class CoarseConfig:
     refine_lr_px: float = 1.0
     refine_lr_deg: float = 2.0
     refine_lr_quat: float = 0.01
+    compiled: bool = False
+    """rank candidates with the fused ``torch.compile`` kernel of
+    :mod:`torchhand.render.fast` (~2.3× the eager rate at 64²; compiling costs seconds once per
+    process and needs a C++ compiler; it falls back to eager, with a warning, where compiling
+    fails)."""
 
     def __post_init__(self):
-        check_config_numbers(self)
+        check_config_numbers(self, skip=("compiled",))
+        if not isinstance(self.compiled, bool):
+            raise ValueError(f"CoarseConfig.compiled: expected true or false, got "
+                             f"{self.compiled!r}")
         for name in ("candidates", "init_candidates", "keep", "stages"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"CoarseConfig.{name}: expected an int >= 1, got "
@@ -121,7 +129,7 @@ class CoarseMatcher:
         """(B, N, n) -> (B, N) energies (differentiable)."""
         c = self.config
         return silhouette_energy(self.model, x, target, sharpness=c.sharpness,
-                                 scale=c.grid_scale)
+                                 scale=c.grid_scale, compiled=c.compiled)
 
     def select(self, x: Tensor, log_prior: Tensor, target: Target, keep: int | None = None
                ) -> CoarseResult:

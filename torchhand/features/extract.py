@@ -1,10 +1,17 @@
-"""Silhouettes (N, H, W) -> :class:`HandFeatures`: per-image OpenCV/NumPy work, batched output."""
+"""Silhouettes (N, H, W) -> :class:`HandFeatures`: per-image OpenCV/NumPy work, batched output.
+
+The per-image work is Python-bound (many small NumPy calls hold the GIL, so threads do not
+help); :class:`FeatureWorkers` runs it in worker processes instead, and ahead of its use.
+"""
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
-from concurrent.futures import ThreadPoolExecutor
+import warnings
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 import torch
@@ -15,7 +22,7 @@ from .palm import find_palm, find_wrist, fit_palm_sides
 from .protrusions import Protrusion, find_protrusions
 from .types import FeatureConfig, HandFeatures
 
-__all__ = ["extract_features"]
+__all__ = ["FeatureWorkers", "extract_features"]
 
 
 def _rotate(u: np.ndarray, phi: float) -> np.ndarray:
@@ -97,8 +104,119 @@ def _one(mask: np.ndarray, cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray, 
     return clean, points, out
 
 
+def _many(batch: np.ndarray, cfg: FeatureConfig) -> list[tuple]:
+    """:func:`_one` of each (H, W) mask of ``batch`` (N, H, W), the cleaned masks bit-packed
+    (what a worker process sends back)."""
+    out = []
+    for mask in batch:
+        clean, points, f = _one(mask, cfg)
+        out.append((np.packbits(clean > 0), points, f))
+    return out
+
+
+def _init_worker() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already
+
+
+class FeatureWorkers:
+    """Worker processes that extract the features of mask batches, ahead of their use.
+
+    ``submit(masks)`` returns at once; ``.result()`` of what it returns is the
+    :class:`HandFeatures` of ``masks``, equal to :func:`extract_features` (the images are
+    split over the workers and put back in order). With one worker, or a batch smaller than
+    ``min_batch``, the work is done in this process when the result is asked for.
+
+    The workers are started on first use, by "spawn" (OpenCV is not fork-safe), so each
+    imports torch once (~3 s); keep one instance for many batches. As with any spawned
+    worker, the calling script needs the ``if __name__ == "__main__":`` guard (without it
+    each worker runs the script's top level again, hence processes are opt-in:
+    ``FeatureConfig.workers`` is 1 by default). Where the workers cannot start or die, the
+    work goes on in this process, with a warning.
+
+    Args:
+        config: the feature settings.
+        workers: processes (None: ``config.workers``; 0 there: one per CPU, at most 8).
+        min_batch: smaller batches are not worth the transfer.
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, config: FeatureConfig | None = None, workers: int | None = None,
+                 min_batch: int = 16):
+        self.config = FeatureConfig() if config is None else config
+        n = self.config.workers if workers is None else workers
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"workers: expected an int >= 0 or None, got {n!r}")
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        self.workers = n or min(cpus or os.cpu_count() or 1, 8)
+        self.min_batch = min_batch
+        self._pool: ProcessPoolExecutor | None = None
+        self._broken = False
+
+    def submit(self, masks: object) -> "_Pending":
+        batch = as_mask_batch(masks)
+        N = batch.shape[0]
+        if self._broken or self.workers <= 1 or N < max(self.min_batch, 2 * self.workers):
+            return _Pending(batch, self, None)
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                             initializer=_init_worker)
+        bounds = np.linspace(0, N, self.workers + 1).round().astype(int)
+        try:
+            parts = [self._pool.submit(_many, batch[a:b], self.config)
+                     for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        except RuntimeError as err:  # a broken pool refuses work
+            self._fail(err)
+            return _Pending(batch, self, None)
+        return _Pending(batch, self, parts)
+
+    def _fail(self, err: BaseException) -> None:
+        self._broken = True
+        lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+        why = f"{type(err).__name__}: {lines[0] if lines else ''}"
+        if "bootstrapping" in str(err):
+            why = 'the calling script needs an `if __name__ == "__main__":` guard'
+        warnings.warn(f"FeatureWorkers: the worker processes failed ({why}); extracting "
+                      f"features in this process from now on", RuntimeWarning, stacklevel=3)
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> "FeatureWorkers":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _Pending:
+    """The features of one submitted batch: computed here, or gathered from the workers."""
+
+    def __init__(self, batch: np.ndarray, owner: FeatureWorkers, parts: list[Future] | None):
+        self.batch, self.owner, self.parts = batch, owner, parts
+
+    def result(self) -> HandFeatures:
+        cfg = self.owner.config
+        per_image = None
+        if self.parts is not None:
+            try:
+                per_image = [r for p in self.parts for r in p.result()]
+            except BrokenProcessPool as err:  # a worker died (or could not start)
+                self.owner._fail(err)
+        if per_image is None:
+            per_image = _many(self.batch, cfg)
+        return _assemble(per_image, self.batch.shape, cfg)
+
+
 def extract_features(masks: object, config: FeatureConfig | None = None) -> HandFeatures:
-    """Hand features of N binary silhouettes.
+    """Hand features of N binary silhouettes, in this process (see :class:`FeatureWorkers`
+    for worker processes).
 
     Args:
         masks: (N, H, W) NumPy array or torch tensor: bool, integer or float with values 0/1
@@ -113,7 +231,13 @@ def extract_features(masks: object, config: FeatureConfig | None = None) -> Hand
     if not isinstance(cfg, FeatureConfig):
         raise TypeError(f"config: expected a FeatureConfig, got {type(cfg).__name__}.")
     batch = as_mask_batch(masks)
-    N, H, W = batch.shape
+    return _assemble(_many(batch, cfg), batch.shape, cfg)
+
+
+def _assemble(per_image: list[tuple], shape: tuple[int, int, int],
+              cfg: FeatureConfig) -> HandFeatures:
+    """The batched :class:`HandFeatures` of the per-image results of :func:`_many`."""
+    N, H, W = shape
     P, L = cfg.max_protrusions, cfg.centreline_points
     nan = np.nan
     tip = np.full((N, P, 2), nan)
@@ -134,15 +258,9 @@ def extract_features(masks: object, config: FeatureConfig | None = None) -> Hand
     forearm = np.zeros(N, bool)
     cleaned = np.zeros((N, H, W), bool)
     contours = []
-    workers = cfg.workers or min(os.cpu_count() or 1, 8)
-    if workers > 1 and N >= 2 * workers:  # OpenCV releases the GIL: images in parallel
-        with ThreadPoolExecutor(workers) as pool:
-            per_image = list(pool.map(lambda mask: _one(mask, cfg), batch))
-    else:
-        per_image = [_one(mask, cfg) for mask in batch]
     for n in range(N):
-        clean, contour, f = per_image[n]
-        cleaned[n] = clean > 0
+        packed, contour, f = per_image[n]
+        cleaned[n] = np.unpackbits(packed, count=H * W).reshape(H, W)
         contours.append(contour)
         if not f:
             continue

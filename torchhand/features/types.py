@@ -28,8 +28,10 @@ class FeatureConfig:
         peak_prominence: a second tip in one protrusion must rise this times the palm radius
             above the valley between them (splits fingers that touch near their bases).
         dtype: floating dtype of the result.
-        workers: threads that extract images in parallel (0: one per CPU, at most 8; 1: none).
-            Results do not depend on it.
+        workers: processes of :class:`~torchhand.features.FeatureWorkers`, which the tracker
+            uses (1: none, all in the calling process; 0: one per CPU, at most 8). More than
+            one needs the calling script's ``if __name__ == "__main__":`` guard (spawned
+            workers import it). Results do not depend on it.
     """
 
     max_protrusions: int = 8
@@ -40,7 +42,7 @@ class FeatureConfig:
     min_confidence: float = 0.3
     peak_prominence: float = 0.15
     dtype: torch.dtype = torch.float32
-    workers: int = 0
+    workers: int = 1
 
     def __post_init__(self):
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:

@@ -15,14 +15,16 @@ autograd:
   the palm writes the first rows directly.
 * **In place, float dtype of the input.** Temporaries are reused; nothing records autograd.
 
-Opt-in, :func:`compiled_kernel` fuses everything after the culling (every part of a pair's hand
-at every pixel, union, soft mask and the four sums) into one ``torch.compile`` kernel.
+Opt-in, :func:`compiled_kernel` fuses everything after the culling (the parts that reach a pair
+at each of its pixels, union, soft mask and the four sums) into one ``torch.compile`` kernel,
+called once per group of pairs that the same number of capsules (and the palm or not) reach.
 ``tiled_sdf`` / ``energy_of_primitives`` dispatch here when no gradient is needed.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import Tensor
@@ -33,6 +35,7 @@ from .soft import CUT, TILE, Grid, _capsule_frames, _palm_frames
 __all__ = ["compiled_kernel", "fast_chunk", "fast_energy_sums", "fast_tiled_sdf", "needs_grad"]
 
 _EPS = 1.0 / (1.0 + math.exp(CUT))
+_BROKEN: list = []  # the error that disabled the compiled kernel, if one did
 _STRETCH = 1.0 / (1.0 - 2 * _EPS)
 
 
@@ -46,9 +49,9 @@ def fast_chunk(grid: Grid, compiled: bool = False) -> int:
     """Hands per chunk of the fast path. Tuned on two_finger (2 cores, 4096 candidates): eager,
     512 at 64², 256 at 128² were fastest (per-call overhead dominates below, cache misses and
     page faults above: at 128² a chunk's capsule values are ~10 MiB); the compiled kernel keeps
-    no per-pixel temporaries and likes 1024."""
+    no per-pixel temporaries and liked 4096 at 64², 2048 at 128² (fewer calls per group)."""
     if compiled:
-        return int(min(1024, max(64, 2**18 // grid.n_tiles)))
+        return int(min(4096, max(64, 2**19 // grid.n_tiles)))
     return int(min(512, max(32, 2**16 // grid.n_tiles)))
 
 
@@ -207,8 +210,14 @@ def fast_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float, cuto
     (M, 5), the sums of :func:`~torchhand.render.score.energy_of_primitives`; ``seq`` (M,) is
     each hand's target. ``compiled``: the fused ``torch.compile`` kernel (see
     :func:`compiled_kernel`) instead of the eager rank blocks."""
-    if compiled:
-        return _compiled_sums(pr, seq, target, sharpness, cutoff)
+    if compiled and not _BROKEN:
+        try:
+            return _compiled_sums(pr, seq, target, sharpness, cutoff)
+        except Exception as err:  # no C++ compiler, an unsupported platform: score eagerly
+            _BROKEN.append(err)
+            warnings.warn(f"torchhand.render: the compiled kernel failed ({type(err).__name__}:"
+                          f" {str(err)[:200]}); scoring with the eager path from now on",
+                          RuntimeWarning, stacklevel=2)
     grid, tau = target.grid, target.truncation
     out = pr.a.new_zeros(pr.M, 5)
     got = _raster(pr, grid, cutoff + grid.half_diagonal)
@@ -235,28 +244,31 @@ def _flat_tiles(target, seq: Tensor, hand: Tensor, tile: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------- compiled kernel
-def _fused_sums(capF: Tensor, hr: Tensor, palF: Tensor, ph: Tensor, hand: Tensor,
-                corners: Tensor, basis: Tensor, maps: Tensor, count: Tensor, valid: Tensor,
-                flat: Tensor, tile: Tensor, sharpness: float, tau: float) -> Tensor:
-    """Per pair sums (K, 5), every part of the pair's hand at every pixel (a part the culling
-    left out has ``sdf >= cutoff`` there, which changes no sum): one pass for torch.compile.
+def _fused_sums(capF: Tensor, hr: Tensor, idx: Tensor, palF: Tensor, ph: Tensor,
+                palm: Tensor | None, corners: Tensor, basis: Tensor, maps: Tensor,
+                count: Tensor, valid: Tensor, flat: Tensor, tile: Tensor, sharpness: float,
+                tau: float) -> Tensor:
+    """Per pair sums (K, 5) of a group of pairs that c capsules (and the palm, where ``palm`` is
+    given) each reach, in one pass for torch.compile (the gathers fuse into the loads).
 
-    capF (M, S, 2, 3), hr (M, S, 2), palF (M, 3, 3), ph (M, 3): the hands' tables; hand, flat,
-    tile (K,); corners (n_t, 2), basis (3, TILE²) as :func:`_tables`; maps (R, 2, TILE²),
-    count (R,) target tables; valid (n_t, TILE²) float.
+    capF (R, 2, 3), hr (R, 2): capsule rows (hand · S + part); idx (K, c) the rows reaching each
+    pair; palF (M, 3, 3), ph (M, 3), palm (K,) the pair's hand or None; corners (n_t, 2),
+    basis (3, TILE²) as :func:`_tables`; maps (R', 2, TILE²), count (R',) target tables with
+    flat (K,) the pair's row; tile (K,); valid (n_t, TILE²) float.
     """
-    F = capF[hand]  # (K, S, 2, 3)
-    h = hr[hand]
+    F = capF[idx]  # (K, c, 2, 3)
+    h = hr[idx]
     c = corners[tile]
     Xb = (c[:, 0, None] + basis[1])[:, None, :]  # (K, 1, TILE²) absolute pixel centres
     Yb = (c[:, 1, None] + basis[2])[:, None, :]
-    s = F[..., 0, 0, None] + F[..., 0, 1, None] * Xb + F[..., 0, 2, None] * Yb  # (K, S, T²)
+    s = F[..., 0, 0, None] + F[..., 0, 1, None] * Xb + F[..., 0, 2, None] * Yb  # (K, c, T²)
     w = F[..., 1, 0, None] + F[..., 1, 1, None] * Xb + F[..., 1, 2, None] * Yb
     e = (s.abs() - h[..., 0, None]).clamp_min(0)
-    d = (torch.sqrt(e * e + w * w) - h[..., 1, None]).amin(1)  # (K, T²)
-    P = palF[hand]  # (K, 3, 3)
-    v = P[..., 0, None] + P[..., 1, None] * Xb + P[..., 2, None] * Yb
-    sdf = torch.minimum(d, (v.abs() - ph[hand][..., None]).amax(1))
+    sdf = (torch.sqrt(e * e + w * w) - h[..., 1, None]).amin(1)  # (K, T²)
+    if palm is not None:
+        P = palF[palm]  # (K, 3, 3)
+        v = P[..., 0, None] + P[..., 1, None] * Xb + P[..., 2, None] * Yb
+        sdf = torch.minimum(sdf, (v.abs() - ph[palm][..., None]).amax(1))
     m = ((torch.sigmoid(sdf * -sharpness) - _EPS) * _STRETCH).clamp(0, 1) * valid[tile]
     mp = maps[flat]
     t, dt = mp[:, 0], mp[:, 1]
@@ -268,16 +280,37 @@ _COMPILED: list = []
 
 
 def compiled_kernel():
-    """The ``torch.compile``-d :func:`_fused_sums` (dynamic shapes; compiled on first use, which
-    takes seconds, and cached by inductor on disk across processes)."""
+    """The ``torch.compile``-d :func:`_fused_sums`, compiled on first use (seconds; once with and
+    once without the palm per grid and dtype) and cached by inductor on disk across processes.
+    Call it through :func:`_run_kernel`, which marks the sizes that change between calls."""
     if not _COMPILED:
-        _COMPILED.append(torch.compile(_fused_sums, dynamic=True))
+        _COMPILED.append(torch.compile(_fused_sums, dynamic=None))
     return _COMPILED[0]
 
 
-def _pairs_any(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor, Fp: Tensor,
-               ph: Tensor) -> tuple[Tensor, Tensor] | None:
-    """(hand, tile) of the pairs some part reaches (hand-major), or None."""
+# the arguments of _fused_sums whose first size changes from call to call (pairs, capsule
+# slots, hands, target rows); the grid's tables keep theirs
+_DYNAMIC = {"capF": (0,), "hr": (0,), "idx": (0, 1), "palF": (0,), "ph": (0,), "palm": (0,),
+            "maps": (0,), "count": (0,), "flat": (0,), "tile": (0,)}
+
+
+def _run_kernel(**args) -> Tensor:
+    for name, dims in _DYNAMIC.items():
+        if args[name] is not None:
+            for d in dims:
+                torch._dynamo.maybe_mark_dynamic(args[name], d)
+    # no "duck" sizes: equal sizes of unrelated arguments (pairs and hands, say) must not be
+    # tied by a guard, which would fail, and recompile, at the next call
+    with torch.fx.experimental._config.patch(use_duck_shape=False):
+        return compiled_kernel()(**args)
+
+
+def _grouped_pairs(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor,
+                   Fp: Tensor, ph: Tensor):
+    """The reached (hand, tile) pairs grouped by what reaches them: returns ``(hand, tile,
+    rows, groups)`` or None, pairs sorted by (palm reaches, capsules reaching) ascending,
+    ``rows`` (K, S) bool the capsules reaching each pair and ``groups`` a list of
+    ``(start, end, c, palm)``."""
     M, S = Fc.shape[:2]
     y0, y1, x0, x1 = _window(pr, grid, reach)
     if y0 >= y1 or x0 >= x1:
@@ -290,30 +323,64 @@ def _pairs_any(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor,
     e = sw[:, :, 0].abs_().sub_(hr[..., 0, None]).clamp_min_(0)
     d2 = e.mul_(e).addcmul_(sw[:, :, 1], sw[:, :, 1])
     rr = hr[..., 1] + reach
-    on = (d2 < (rr * rr)[..., None]).any(1)
+    on = (d2 < (rr * rr)[..., None]).transpose(1, 2).reshape(M * nw, S)  # (M nw, S)
     v = (Fp.view(-1, 3) @ centres).view(M, 3, nw).abs_().sub_(ph[..., None]).amax(1)
-    hand, loc = on.logical_or_(v < reach).nonzero(as_tuple=True)
-    if not hand.numel():
+    key = on.sum(1, dtype=torch.int32).add_((v < reach).view(-1), alpha=S + 1)
+    p = key.nonzero()[:, 0]
+    if not p.numel():
         return None
-    return hand, wtiles.index_select(0, loc)
+    kv, order = key.index_select(0, p).sort(stable=True)
+    p = p.index_select(0, order)
+    hand = p // nw
+    tile = wtiles.index_select(0, p - hand * nw)
+    groups, s0 = [], 0
+    for k, n in enumerate(torch.bincount(kv, minlength=2 * S + 2).tolist()):
+        if n:
+            groups.append((s0, s0 + n, k % (S + 1), k > S))
+            s0 += n
+    return hand, tile, on.index_select(0, p), groups
 
 
 def _compiled_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
                    cutoff: float) -> Tensor:
+    """:func:`fast_energy_sums` by the compiled kernel, one call per group of pairs that the
+    same number of capsules (and the palm or not) reach, so only reaching parts are evaluated.
+    Groups are padded to at least two pairs and two capsule slots (duplicates, or a dummy
+    capsule that is far everywhere): torch.compile specialises a size of 1, and would compile
+    again for it."""
     grid = target.grid
     out = pr.a.new_zeros(pr.M, 5)
     Fc, hr, Fp, ph = _part_tables(pr)
-    got = _pairs_any(pr, grid, cutoff + grid.half_diagonal, Fc, hr, Fp, ph)
+    got = _grouped_pairs(pr, grid, cutoff + grid.half_diagonal, Fc, hr, Fp, ph)
     if got is None:
         return out
-    hand, tile = got
+    hand, tile, rows, groups = got
+    M, S = Fc.shape[:2]
+    far = M * S  # the dummy capsule: sdf = 1e9 everywhere
+    capF = torch.cat([Fc.view(-1, 2, 3), Fc.new_zeros(1, 2, 3)])
+    hrr = torch.cat([hr.view(-1, 2), Fc.new_tensor([[0.0, -1e9]])])
     corners, basis = _tables(grid, Fc.dtype, Fc.device)
     valid = _valid(grid, Fc.dtype)
-    per = compiled_kernel()(Fc, hr, Fp, ph, hand, corners, basis,
-                            target.maps.view(-1, 2, TILE * TILE),
-                            target.count.view(-1), valid, _flat_tiles(target, seq, hand, tile),
-                            tile, float(sharpness), float(target.truncation))
-    return out.index_add_(0, hand, per)
+    flat = _flat_tiles(target, seq, hand, tile)
+    maps, count = target.maps.view(-1, 2, TILE * TILE), target.count.view(-1)
+    per = []
+    for lo, hi, c, palm in groups:
+        n = hi - lo
+        sel = torch.arange(lo, max(hi, lo + 2), device=hand.device).clamp_max_(hi - 1)
+        h = hand.index_select(0, sel)
+        if c:  # the c reaching capsules of each pair, in part order
+            idx = rows[lo:hi].nonzero()[:, 1].view(n, c).index_select(0, sel - lo)
+            idx = idx.add_(h[:, None] * S)
+            if c == 1:
+                idx = idx.expand(-1, 2).contiguous()
+        else:
+            idx = torch.full((sel.numel(), 2), far, dtype=torch.long, device=hand.device)
+        got = _run_kernel(capF=capF, hr=hrr, idx=idx, palF=Fp, ph=ph, palm=h if palm else None,
+                          corners=corners, basis=basis, maps=maps, count=count, valid=valid,
+                          flat=flat.index_select(0, sel), tile=tile.index_select(0, sel),
+                          sharpness=float(sharpness), tau=float(target.truncation))
+        per.append(got[:n])
+    return out.index_add_(0, hand, torch.cat(per))
 
 
 _VALID: dict[tuple, Tensor] = {}
