@@ -11,8 +11,10 @@ against one ragged OpenCV-rendered mask of the true pose:
   distance-transform score) from the candidates' projected primitives, float32, eager, under
   ``torch.no_grad()``, i.e. the default no-grad fast path of ``torchhand.render.fast``.
 * ``torchhand_compiled``: the same with ``compiled=True`` (the fused ``torch.compile`` kernel,
-  opt-in); its one-off compile time (first call minus a steady call) is reported separately as
-  ``compile_s_{res}`` and is not in the rate. ``--no-compile`` skips it.
+  one call per group of pairs that the same parts reach; opt-in, ``CoarseConfig.compiled`` in
+  the tracker); its one-off compile time (first call minus a steady call) is reported
+  separately as ``compile_s_{res}`` and is not in the rate: ~25 s with an empty inductor
+  cache, a few seconds once the cache on disk holds the kernels. ``--no-compile`` skips it.
 * ``torchhand_general``: the general (autograd-capable) path on the same input, for reference.
 * ``torchhand_from_states``: ``silhouette_scores`` from the states, i.e. with the forward
   kinematics (pytorch-kinematics) and projection included (default fast path).

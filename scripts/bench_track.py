@@ -8,12 +8,17 @@ two_finger model in the silhouette experiment's motion and view, rendered by Ope
 (240×320); the tracker continues from a
 belief at the first frame (the first-frame search is a one-off and timed apart), then tracks
 ``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
-repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256``, ``rows``.
+repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the default
+pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
+``CoarseConfig.compiled``, compiled before the timed calls), ``rows``. ``--workers`` runs the
+feature extraction in worker processes (on 2 cores they compete with the coarse stage's
+threads and gained nothing).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -61,21 +66,38 @@ def main(argv=None) -> int:
     ap.add_argument("--json", required=True)
     ap.add_argument("--quick", action="store_true", help="fewer frames and repeats")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=1,
+                    help="feature worker processes (FeatureConfig.workers; 0: one per CPU)")
+    ap.add_argument("--no-compiled", action="store_true",
+                    help="skip the rows with the compiled coarse kernel")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     model = load_model("two_finger")
-    cfg = PipelineConfig()
+    cfg = PipelineConfig(features=dataclasses.replace(PipelineConfig().features,
+                                                      workers=a.workers))
+    variants = {"default": cfg}
+    if not a.no_compiled:
+        variants["compiled"] = dataclasses.replace(
+            cfg, coarse=dataclasses.replace(cfg.coarse, compiled=True))
     frames, repeats = (3, 1) if a.quick else (5, 3)
-    rows = []
-    for B in (1, 256):
-        r = measure(model, B, frames, repeats, cfg)
-        rows.append(r)
-        print(f"B={B:4d}: {r['fps']:8.1f} frames/s aggregate ({r['median_s']:.2f} s for "
-              f"{frames} frames; stages " + ", ".join(f"{k} {v:.2f} s" for k, v in
-                                                     r["stage_seconds"].items()) + ")")
-    out = {"track_fps_B1": rows[0]["fps"], "track_fps_B256": rows[1]["fps"], "rows": rows,
-           "threads": a.threads, "load_average": os.getloadavg(),
-           "goal": "B = 256 aggregate >= 300 frames/s on 2 CPU cores"}
+    rows, out = [], {}
+    for name, c in variants.items():
+        if name == "compiled":  # compile once, outside the timed calls
+            measure(model, 256, 1, 1, c)
+        for B in (1, 256):
+            r = measure(model, B, frames, repeats, c)
+            r["variant"] = name
+            rows.append(r)
+            key = f"track_fps_B{B}" if name == "default" else f"track_fps_{name}_B{B}"
+            out[key] = r["fps"]
+            print(f"{name:>8s} B={B:4d}: {r['fps']:8.1f} frames/s aggregate "
+                  f"({r['median_s']:.2f} s for {frames} frames; stages "
+                  + ", ".join(f"{k} {v:.2f} s" for k, v in r["stage_seconds"].items()
+                              if isinstance(v, float)) + ")",
+                  flush=True)
+    out.update(rows=rows, threads=a.threads, workers=a.workers,
+               load_average=os.getloadavg(),
+               goal="B = 256 aggregate >= 300 frames/s on 2 CPU cores")
     with open(a.json, "w") as fh:
         json.dump(out, fh, indent=2)
     return 0

@@ -246,15 +246,16 @@ def _flat_tiles(target, seq: Tensor, hand: Tensor, tile: Tensor) -> Tensor:
 # --------------------------------------------------------------------------- compiled kernel
 def _fused_sums(capF: Tensor, hr: Tensor, idx: Tensor, palF: Tensor, ph: Tensor,
                 palm: Tensor | None, corners: Tensor, basis: Tensor, maps: Tensor,
-                count: Tensor, valid: Tensor, flat: Tensor, tile: Tensor, sharpness: float,
-                tau: float) -> Tensor:
+                count: Tensor, valid: Tensor | None, flat: Tensor, tile: Tensor,
+                sharpness: float, tau: float) -> Tensor:
     """Per pair sums (K, 5) of a group of pairs that c capsules (and the palm, where ``palm`` is
     given) each reach, in one pass for torch.compile (the gathers fuse into the loads).
 
     capF (R, 2, 3), hr (R, 2): capsule rows (hand · S + part); idx (K, c) the rows reaching each
     pair; palF (M, 3, 3), ph (M, 3), palm (K,) the pair's hand or None; corners (n_t, 2),
     basis (3, TILE²) as :func:`_tables`; maps (R', 2, TILE²), count (R',) target tables with
-    flat (K,) the pair's row; tile (K,); valid (n_t, TILE²) float.
+    flat (K,) the pair's row; tile (K,); valid (n_t, TILE²) float, or None where every pixel
+    of every tile is on the raster.
     """
     F = capF[idx]  # (K, c, 2, 3)
     h = hr[idx]
@@ -269,7 +270,9 @@ def _fused_sums(capF: Tensor, hr: Tensor, idx: Tensor, palF: Tensor, ph: Tensor,
         P = palF[palm]  # (K, 3, 3)
         v = P[..., 0, None] + P[..., 1, None] * Xb + P[..., 2, None] * Yb
         sdf = torch.minimum(sdf, (v.abs() - ph[palm][..., None]).amax(1))
-    m = ((torch.sigmoid(sdf * -sharpness) - _EPS) * _STRETCH).clamp(0, 1) * valid[tile]
+    m = ((torch.sigmoid(sdf * -sharpness) - _EPS) * _STRETCH).clamp(0, 1)
+    if valid is not None:  # tiles overhang the raster's edge
+        m = m * valid[tile]
     mp = maps[flat]
     t, dt = mp[:, 0], mp[:, 1]
     return torch.stack([(m * t).sum(-1), m.sum(-1), (m * dt).sum(-1),
@@ -346,8 +349,8 @@ def _compiled_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
     """:func:`fast_energy_sums` by the compiled kernel, one call per group of pairs that the
     same number of capsules (and the palm or not) reach, so only reaching parts are evaluated.
     Groups are padded to at least two pairs and two capsule slots (duplicates, or a dummy
-    capsule that is far everywhere): torch.compile specialises a size of 1, and would compile
-    again for it."""
+    capsule that is far everywhere), and the palm table to two rows: torch.compile specialises
+    a size of 1, and would compile again for it."""
     grid = target.grid
     out = pr.a.new_zeros(pr.M, 5)
     Fc, hr, Fp, ph = _part_tables(pr)
@@ -359,8 +362,9 @@ def _compiled_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
     far = M * S  # the dummy capsule: sdf = 1e9 everywhere
     capF = torch.cat([Fc.view(-1, 2, 3), Fc.new_zeros(1, 2, 3)])
     hrr = torch.cat([hr.view(-1, 2), Fc.new_tensor([[0.0, -1e9]])])
+    Fp, ph = torch.cat([Fp, Fp.new_zeros(1, 3, 3)]), torch.cat([ph, ph.new_zeros(1, 3)])
     corners, basis = _tables(grid, Fc.dtype, Fc.device)
-    valid = _valid(grid, Fc.dtype)
+    valid = None if grid.all_valid else _valid(grid, Fc.dtype)
     flat = _flat_tiles(target, seq, hand, tile)
     maps, count = target.maps.view(-1, 2, TILE * TILE), target.count.view(-1)
     per = []
