@@ -74,6 +74,9 @@ tracker:
   # differ first in overall size: a large hand has long fingers *and* a wide palm). It adds
   # (σ_size r̄)(σ_size r̄)ᵀ to the initial shape covariance.
   init_size_std: 0.08
+  # px per frame, a random walk on every link length and palm dimension, for model error that
+  # repeats from frame to frame (0: the paper's constant shape).
+  shape_drift_std: 0.0
 
 # the synthetic motion.
 motion:

@@ -86,6 +86,27 @@ def test_process_model(model):
                  rtol=1e-12, atol=0)
 
 
+def test_shape_drift_is_a_random_walk_on_the_shape_alone(model):
+    """shape_drift_std puts σ² on each shape entry of U and nothing else changes; the filter's
+    prediction then adds exactly σ² to every shape variance (and keeps the rest)."""
+    L = model.layout
+    base, drift = TrackerConfig(), TrackerConfig(shape_drift_std=0.3)
+    Q0, Q1 = process_noise(L, base, dtype=F64), process_noise(L, drift, dtype=F64)
+    sh = torch.arange(L.n)[L.shape]
+    expect = Q0.clone()
+    expect[sh, sh] = 0.09
+    assert_close(Q1, expect, rtol=0, atol=0)
+    _, mean0, cov0 = make_data(model, 2, 0, base, B=2)
+    m0, c0 = ConstrainedEKF(model, base).predict(mean0, cov0)
+    m1, c1 = ConstrainedEKF(model, drift).predict(mean0, cov0)
+    assert_close(m1, m0, rtol=0, atol=0)
+    bump = torch.zeros(L.n, dtype=F64)
+    bump[L.shape] = 0.09
+    assert_close(c1, c0 + torch.diag(bump), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="shape_drift_std"):
+        TrackerConfig(shape_drift_std=-0.1)
+
+
 def test_initial_belief(model):
     cfg = TrackerConfig(init_size_std=0.05)
     L = model.layout

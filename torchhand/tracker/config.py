@@ -72,6 +72,12 @@ class TrackerConfig:
     """relative std of a common size factor shared by all lengths and palm dimensions
     (people differ first in overall size: a large hand has long fingers *and* a wide palm).
     It adds ``(σ_size r̄)(σ_size r̄)ᵀ`` to the initial shape covariance."""
+    shape_drift_std: float = 0.0
+    """px per frame, a random walk on every link length and palm dimension. The shape does
+    not change, but errors of the observation model that repeat from frame to frame (the
+    model's primitives are not the hand's outline) are counted again in every frame as if
+    new, and the shape's variance shrinks without bound on long input; a small drift keeps
+    it from falling below what those errors allow (0: the paper's constant shape)."""
 
     def __post_init__(self):
         for f in fields(self):

@@ -1,7 +1,8 @@
 """Constant-velocity process model over a hand's layout (digest eqs. 3, 5).
 
 Only joint angles carry velocities (top-right block ``[0; I]`` for θ); translation and
-quaternion follow random walks; shape has zero process noise (it does not change).
+quaternion follow random walks; shape has zero process noise (it does not change) unless
+``shape_drift_std`` allows for model error that repeats from frame to frame.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ def transition_matrix(layout: ParameterLayout, dtype=torch.float32, device=None)
 def process_noise(layout: ParameterLayout, cfg: TrackerConfig, dtype=torch.float32,
                   device=None) -> Tensor:
     """(n, n) U without the quaternion block: white acceleration on (θ, θ̇) —
-    σ_a² [[1/4, 1/2], [1/2, 1]] — a random walk on t, zero on shape. The quaternion block
-    depends on the current q: see :func:`quaternion_noise`."""
+    σ_a² [[1/4, 1/2], [1/2, 1]] — a random walk on t, ``shape_drift_std²`` (zero by
+    default) on each shape entry. The quaternion block depends on the current q: see
+    :func:`quaternion_noise`."""
     Q = torch.zeros(layout.n, layout.n, dtype=dtype, device=device)
     idx = torch.arange(layout.n, device=device)
     Q[idx[layout.t], idx[layout.t]] = cfg.translation_std**2
@@ -39,6 +41,8 @@ def process_noise(layout: ParameterLayout, cfg: TrackerConfig, dtype=torch.float
     Q[th, dth] = 0.5 * sa2
     Q[dth, th] = 0.5 * sa2
     Q[dth, dth] = sa2
+    sh = idx[layout.shape]
+    Q[sh, sh] = cfg.shape_drift_std**2
     return Q
 
 
