@@ -2,7 +2,7 @@
 """Track hands from silhouettes rendered by an independent (OpenCV) renderer; report metrics.
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
-        [--models two_finger five_finger]
+        [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3]]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 
 from torchhand.experiments.silhouettes import SilhouetteExperiment, run_silhouette_experiment
+from torchhand.synth import TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
            "candidate_recall": (">=", 0.95)}
@@ -39,13 +40,26 @@ def main(argv=None) -> int:
     ap.add_argument("--flexion-fraction", type=float, default=1 / 3,
                     help="flexion joints sweep this fraction of their range from straight "
                          "(default 1/3: fingers visible; 1: limit to limit, often curled)")
+    ap.add_argument("--tapered", action="store_true",
+                    help="render a hand the model's primitives do not match: tapered fingers, "
+                         "a rounded palm (torchhand.synth.tapered)")
+    ap.add_argument("--taper", type=float, default=0.4,
+                    help="with --tapered: finger radius change from base to tip (%(default)s)")
+    ap.add_argument("--forearm", type=float, default=0.0,
+                    help="with --tapered: a forearm this many palm heights long (%(default)s)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
+    if not a.tapered and (a.forearm or a.taper != 0.4):
+        ap.error("--taper and --forearm need --tapered")
+    try:
+        look = TaperedHand(taper=a.taper, forearm=a.forearm) if a.tapered else None
+    except ValueError as err:
+        ap.error(str(err))
     torch.set_num_threads(a.threads)
     exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
-                               seed=a.seed, flexion_fraction=a.flexion_fraction)
+                               seed=a.seed, flexion_fraction=a.flexion_fraction, look=look)
 
     def progress(msg: str):
         t, T = (int(v) for v in msg.split("frame ")[1].split("/"))

@@ -3,7 +3,9 @@
 For each model and user, ``seeds`` sequences of smooth synthetic motion are rendered to
 240×320 masks by OpenCV polygon filling (:mod:`torchhand.synth.silhouettes`, not the soft
 rasteriser the tracker uses), with ragged ±1 px edges and a few frames per sequence where one
-finger is hidden. The tracker starts from the model file's rough shape and no pose.
+finger is hidden. The tracker starts from the model file's rough shape and no pose. With
+``look`` the masks show a hand the model's primitives do not match (tapered fingers, a rounded
+palm, a forearm: :mod:`torchhand.synth.tapered`).
 
 View: the palm is turned ``yaw_deg`` about the finger direction (a three-quarter view). Facing
 the camera squarely, finger flexion happens purely in depth and a silhouette shows it only by
@@ -33,7 +35,8 @@ from torch import Tensor
 
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
-from ..synth import Motion, pick_occlusions, render_masks, synthesize_motion
+from ..synth import (Motion, TaperedHand, pick_occlusions, render_masks,
+                     render_tapered_masks, synthesize_motion)
 from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
@@ -65,6 +68,11 @@ class SilhouetteExperiment:
     0-90°): the fingers stay visible, except in the ``hidden_frames`` where one is hidden.
     1 sweeps limit to limit, which curls the fingers onto the palm half the time."""
     seed: int = 0
+    look: TaperedHand | None = None
+    """None: the primary renderer (the model's own primitives, filled by OpenCV); a
+    :class:`~torchhand.synth.TaperedHand`: tapered fingers, a rounded palm and optionally a
+    forearm (:func:`~torchhand.synth.render_tapered_masks`), a hand the tracker's primitives
+    do not match."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
@@ -128,7 +136,11 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         x = synthesize_motion(model, shapes, exp.frames, g, experiment_motion(exp))
         hide = pick_occlusions(B, exp.frames, len(model.spec.fingers),
                                per_sequence=exp.hidden_frames, seed=exp.seed + 1)
-        masks = render_masks(model, x, exp.height, exp.width, seed=exp.seed + 2, hide=hide)
+        if exp.look is None:
+            masks = render_masks(model, x, exp.height, exp.width, seed=exp.seed + 2, hide=hide)
+        else:
+            masks = render_tapered_masks(model, x, exp.height, exp.width, seed=exp.seed + 2,
+                                         hide=hide, look=exp.look)
         tracker = SilhouetteTracker(model, exp.pipeline)
         t0 = time.perf_counter()
         track = tracker.track(torch.from_numpy(masks), progress=(

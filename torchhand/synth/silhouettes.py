@@ -29,6 +29,40 @@ SHIFT = 8  # sub-pixel bits of cv2's fixed-point polygon coordinates
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
+def projected_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, ...]:
+    """The model's FK points, palm box corners and px per model unit in the image.
+
+    Args:
+        x: (M, n) states.
+        palm_points: optional (K, 3) points in units of the palm box (x across its width, y
+            from the wrist (0) to the finger bases (1), z through its thickness), also
+            projected.
+
+    Returns:
+        ``(points (M, P, 2), corners (M, 8, 2), px_per_model (M,))`` float64 image
+        coordinates, and ``(M, K, 2)`` palm points last where asked for.
+    """
+    x = x.detach()
+    L = model.layout
+    q, t = x[:, L.q].double(), x[:, L.t].double()
+    with torch.no_grad():
+        img = (model.camera.to_camera(q, model.kinematics.points(x).double())[..., :2]
+               + t[:, None]).numpy()  # (M, P, 2)
+        sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
+        unit = np.stack([sx, sy, sz], -1).reshape(8, 3)
+        if palm_points is not None:
+            unit = np.concatenate([unit, np.asarray(palm_points, np.float64)])
+        box = torch.tensor(unit) * x[:, L.palm].double()[:, None]  # (M, 8 + K, 3)
+        proj = (model.camera.to_camera(q, box)[..., :2] + t[:, None]).numpy()
+        qq = (q ** 2).sum(-1).numpy()
+    px_per_model = (np.full_like(qq, model.camera.scale) if model.camera.kind == "orthographic"
+                    else qq)  # weak perspective: |q|²
+    if palm_points is None:
+        return img, proj, px_per_model
+    return img, proj[:, :8], px_per_model, proj[:, 8:]
+
+
 def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Outlines to fill, in mask pixels.
@@ -40,24 +74,10 @@ def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
     Returns:
         ``(stadiums (M, S, 2 ARC, 2), corners (M, 8, 2), finger (S,))`` float64, float64, int.
     """
-    x = x.detach()
-    L = model.layout
-    q, t = x[:, L.q], x[:, L.t]
+    img, corners, px_per_model = projected_geometry(model, x)
     lk = model.links
     s_idx, e_idx, thick, finger = (v.numpy() for v in (lk.start, lk.end, lk.thickness,
                                                         lk.finger))
-    with torch.no_grad():
-        img = (model.camera.to_camera(q, model.kinematics.points(x))[..., :2]
-               + t[:, None]).double().numpy()  # (M, P, 2)
-        rw, rh, rd = x[:, L.palm].double().unbind(-1)
-        sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
-        unit = torch.tensor(np.stack([sx, sy, sz], -1).reshape(8, 3))  # (8, 3)
-        box = unit * torch.stack([rw, rh, rd], -1)[:, None]  # (M, 8, 3)
-        corners = (model.camera.to_camera(q.double(), box)[..., :2]
-                   + t.double()[:, None]).numpy()
-        qq = (q.double() ** 2).sum(-1).numpy()
-    px_per_model = (np.full_like(qq, model.camera.scale) if model.camera.kind == "orthographic"
-                    else qq)  # weak perspective: |q|²
     a, b = img[:, s_idx], img[:, e_idx]  # (M, S, 2)
     r = 0.5 * thick * px_per_model[:, None]  # (M, S)
     phi = np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])[..., None]  # (M, S, 1)
@@ -144,15 +164,7 @@ def render_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 32
     F = len(model.spec.fingers)
     if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
         raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
-    if hide is None:
-        hide = np.full((B, T), -1)
-    hide = np.asarray(hide)
-    if hide.shape != (B, T) or not np.issubdtype(hide.dtype, np.integer):
-        raise ValueError(f"hide: expected a (B, T) = ({B}, {T}) int array, got "
-                         f"{hide.shape} {hide.dtype}")
-    if ((hide < -1) | (hide >= F)).any():
-        raise ValueError(f"hide: finger indices must be in [-1, {F - 1}], got "
-                         f"{np.unique(hide[(hide < -1) | (hide >= F)]).tolist()}")
+    hide = check_hide(hide, B, T, F)
     stad, corners, finger = primitive_polygons(model, x.reshape(B * T, -1), scale)
     keep = finger[None] != hide.reshape(-1, 1)  # (B T, S)
     rng = np.random.default_rng(seed)
@@ -161,6 +173,20 @@ def render_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 32
         m = fill_mask(stad[i], corners[i], height, width, keep[i], supersample)
         out[i] = _ragged(m, rng) if ragged else m
     return out.reshape(B, T, height, width)
+
+
+def check_hide(hide: np.ndarray | None, B: int, T: int, F: int) -> np.ndarray:
+    """A valid (B, T) int ``hide`` array (None: nothing hidden), or a ValueError."""
+    if hide is None:
+        return np.full((B, T), -1)
+    hide = np.asarray(hide)
+    if hide.shape != (B, T) or not np.issubdtype(hide.dtype, np.integer):
+        raise ValueError(f"hide: expected a (B, T) = ({B}, {T}) int array, got "
+                         f"{hide.shape} {hide.dtype}")
+    if ((hide < -1) | (hide >= F)).any():
+        raise ValueError(f"hide: finger indices must be in [-1, {F - 1}], got "
+                         f"{np.unique(hide[(hide < -1) | (hide >= F)]).tolist()}")
+    return hide
 
 
 def pick_occlusions(B: int, T: int, n_fingers: int, *, per_sequence: int = 3,

@@ -1,0 +1,106 @@
+"""The tapered hand: another look of the same joints, for judging the tracker off its primitives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchhand.experiments.paper import USERS
+from torchhand.features import extract_features
+from torchhand.model.hand import load_model
+from torchhand.model.symmetry import mirror_symmetry
+from torchhand.synth import TaperedHand, render_masks, render_tapered_masks, synthesize_motion
+from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
+
+H, W = 240, 320
+
+
+@pytest.fixture(scope="module")
+def scene():
+    m = load_model("two_finger")
+    shape = torch.tensor(USERS["r13_35"], dtype=torch.float64).expand(2, -1)
+    x = synthesize_motion(m, shape, 12, torch.Generator().manual_seed(4),
+                          experiment_motion(SilhouetteExperiment()))[:, ::4]  # (2, 3, n)
+    return m, x
+
+
+def _iou(a, b):
+    return (a & b).sum() / (a | b).sum()
+
+
+def test_without_taper_rounding_or_forearm_it_is_the_primary_renderers_hand(scene):
+    """Trapezoids with a disc at each end are the stadiums; the sharp palm is the box hull:
+    only the sub-pixel treatment of the outlines differs."""
+    m, x = scene
+    plain = TaperedHand(taper=0.0, palm_round=0.0)
+    a = render_tapered_masks(m, x, H, W, seed=0, look=plain, ragged=False).astype(bool)
+    b = render_masks(m, x, H, W, seed=0, ragged=False).astype(bool)
+    for u, v in zip(a.reshape(-1, H, W), b.reshape(-1, H, W)):
+        assert v.sum() > 1500 and _iou(u, v) > 0.97
+
+
+def test_fingers_taper_and_the_palm_loses_its_corners(scene):
+    m, x = scene
+    plain = render_tapered_masks(m, x, H, W, seed=0, ragged=False,
+                                 look=TaperedHand(taper=0.0, palm_round=0.0)).astype(bool)
+    look = render_tapered_masks(m, x, H, W, seed=0, ragged=False).astype(bool)
+    tips = render_tapered_masks(m, x, H, W, seed=0, ragged=False,
+                                look=TaperedHand(palm_round=0.0)).astype(bool)
+    # the taper adds at the finger bases and takes at the tips; the palm rounding only takes
+    # (up to a few pixels where a disc and the hull's edge are rasterised apart)
+    assert (tips & ~plain).any() and (plain & ~tips).any()
+    assert ((look & ~tips).sum((2, 3)) <= 5).all() and ((tips & ~look).sum((2, 3)) > 20).all()
+
+
+def test_a_forearm_runs_out_of_the_image_and_the_features_see_it(scene):
+    m, x = scene
+    arm = render_tapered_masks(m, x, H, W, seed=0, ragged=False, look=TaperedHand(forearm=4.0))
+    assert arm[..., -1, :].any(axis=-1).all()  # every frame reaches the bottom border
+    f = extract_features(torch.from_numpy(arm.reshape(-1, H, W)))
+    assert f.forearm.all()
+    no_arm = render_tapered_masks(m, x, H, W, seed=0, ragged=False)
+    assert not no_arm[..., -1, :].any()
+
+
+def test_seeded_ragged_and_hidden_finger(scene):
+    m, x = scene
+    a = render_tapered_masks(m, x, H, W, seed=5)
+    np.testing.assert_array_equal(a, render_tapered_masks(m, x, H, W, seed=5))
+    clean = render_tapered_masks(m, x, H, W, seed=5, ragged=False)
+    assert 0 < (a != clean).mean() < 0.02
+    hide = np.full(x.shape[:2], -1)
+    hide[0, 1] = 0
+    h = render_tapered_masks(m, x, H, W, seed=5, ragged=False, hide=hide)
+    assert h[0, 1].sum() < clean[0, 1].sum() - 200
+    np.testing.assert_array_equal(np.delete(h.reshape(-1, H, W), 1, 0),
+                                  np.delete(clean.reshape(-1, H, W), 1, 0))
+
+
+def test_the_tapered_hand_keeps_the_image_symmetry(scene):
+    """The experiment's metric scores two_finger up to its mirror labelling: this renderer too
+    must draw both labellings alike."""
+    m, x = scene
+    sym = mirror_symmetry(m)
+    look = TaperedHand(forearm=2.0)
+    a = render_tapered_masks(m, x, H, W, seed=1, look=look, ragged=False)
+    b = render_tapered_masks(m, sym.apply(x), H, W, seed=1, look=look, ragged=False)
+    assert (a != b).mean() < 1e-4  # at most a few rounding pixels
+
+
+@pytest.mark.parametrize("bad, match", [(dict(taper=-0.1), "taper"),
+                                        (dict(forearm=True), "forearm"),
+                                        (dict(palm_round="x"), "palm_round")])
+def test_bad_looks_are_refused(bad, match):
+    with pytest.raises(ValueError, match=match):
+        TaperedHand(**bad)
+
+
+def test_bad_inputs_are_refused(scene):
+    m, x = scene
+    with pytest.raises(ValueError, match="x: expected"):
+        render_tapered_masks(m, x[0], H, W, seed=0)
+    with pytest.raises(ValueError, match="hide"):
+        render_tapered_masks(m, x, H, W, seed=0, hide=np.zeros((1, 1), int))
+    with pytest.raises(TypeError, match="look"):
+        render_tapered_masks(m, x, H, W, seed=0, look=dict(taper=0.1))
