@@ -30,7 +30,7 @@ from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             subset_target)
 from .core import check_shape
-from .features import FeatureConfig, FeatureWorkers, HandFeatures
+from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
 from .filter.ekf import _update_impl
 from .model.hand import HandModel
@@ -102,6 +102,10 @@ class PipelineConfig:
     redetect_margin: float = 0.03
     """the global search's best replaces the coarse match, and joins the hypotheses, when
     its energy is lower than the tracked one's by this."""
+    cut_forearm: bool = True
+    """where the features see a forearm (the silhouette runs on past a narrowing and out of
+    the image), its pixels beyond the wrist are cleared before the coarse match and the
+    outline update (:func:`~torchhand.features.cut_forearm`): the model ends at the wrist."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -408,8 +412,9 @@ class SilhouetteTracker:
             feats = pending.result()
             if t + 1 < T:
                 pending = workers.submit(masks[:, t + 1])
+            mask_t = cut_forearm(masks[:, t], feats) if cfg.cut_forearm else masks[:, t]
             t1 = time.perf_counter()
-            target = self.matcher.target(masks[:, t], dtype)
+            target = self.matcher.target(mask_t, dtype)
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
                 hs = self._initial_set(res)
@@ -449,7 +454,7 @@ class SilhouetteTracker:
             if cfg.contour_std > 0:
                 # samples beyond the saturation are dropped: maps of a window around each hand
                 margin = int(math.ceil(cfg.contour_saturation)) + 3
-                hs = self._contour_update(hs, SignedDistance(masks[:, t], dtype, margin=margin),
+                hs = self._contour_update(hs, SignedDistance(mask_t, dtype, margin=margin),
                                           start)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0

@@ -231,6 +231,9 @@ silhouettes:
   # the global search's best replaces the coarse match, and joins the hypotheses, when its
   # energy is lower than the tracked one's by this.
   redetect_margin: 0.03
+  # where the features see a forearm, clear it beyond the wrist before the coarse match and
+  # the outline update (the model ends at the wrist).
+  cut_forearm: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true
