@@ -205,15 +205,24 @@ def _foreign_masks(T: int, seed: int) -> np.ndarray:
 @pytest.mark.parametrize("name", ["two_finger", "five_finger"])
 def test_tracker_survives_silhouettes_of_another_hand(name):
     """Masks from another renderer and hand (forearm, tapered fingers, elliptical palm): the
-    pipeline runs, stays finite and inside the constraints, and keeps at least one
-    hypothesis."""
+    pipeline runs, stays finite and keeps at least one hypothesis; the forearm is cut off at
+    the wrist. The constraints truncate the prediction, and the update may then move the mean
+    past a bound where the data ask for it (this hand's fingers are longer than the model's
+    ranges allow: r21 / r23 end 2σ, 5 px, past theirs): within the row's own 3σ. (A bound of 1
+    in state units, as this test had, let angles stray by up to a radian.)"""
     model = load_model(name)
     masks = np.stack([_foreign_masks(4, s) for s in (0, 1)])
-    out = SilhouetteTracker(model, _small_config()).track(torch.from_numpy(masks))
+    out = SilhouetteTracker(model, _small_config()).track(torch.from_numpy(masks), keep_cov=True)
     assert torch.isfinite(out.mean).all() and torch.isfinite(out.std).all()
     assert (out.n_live >= 1).all()
-    v = model.constraints.violation(out.mean.reshape(-1, model.n).double().numpy())
-    assert v.max() < 1.0  # degrees / px: truncation keeps the estimate (nearly) inside
+    A = torch.as_tensor(model.constraints.A, dtype=torch.float64)
+    row_sd = torch.einsum("kn,bnm,km->bk", A, out.cov.reshape(-1, model.n, model.n).double(),
+                          A).clamp(min=0).sqrt()
+    x = out.mean.reshape(-1, model.n).double()
+    v = torch.as_tensor(model.constraints.violation(x.numpy()))
+    assert (v <= 3 * row_sd).all()
+    f = extract_features(torch.from_numpy(masks.reshape(-1, *masks.shape[2:])))
+    assert f.forearm.all()
 
 
 def test_a_lost_track_is_found_again_by_the_global_search(model):
