@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchhand.experiments.paper import USERS
-from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
+from tests._helpers.scenes import experiment_states
 from torchhand.features import cut_forearm, extract_features
-from torchhand.model.hand import load_model
-from torchhand.synth import TaperedHand, render_masks, render_tapered_masks, synthesize_motion
+from torchhand.synth import TaperedHand, render_masks, render_tapered_masks
 
 H, W = 240, 320
 
@@ -18,10 +16,7 @@ H, W = 240, 320
 @pytest.fixture(scope="module")
 def arm_and_hand():
     """The tapered hand with and without a forearm, 2 sequences × 4 frames."""
-    m = load_model("two_finger")
-    shape = torch.tensor(USERS["r13_40"], dtype=torch.float64).expand(2, -1)
-    x = synthesize_motion(m, shape, 16, torch.Generator().manual_seed(6),
-                          experiment_motion(SilhouetteExperiment()))[:, ::4]
+    m, x = experiment_states("r13_40", B=2, T=16, seed=6, every=4)
     arm = render_tapered_masks(m, x, H, W, seed=0, look=TaperedHand(forearm=4.0))
     hand = render_tapered_masks(m, x, H, W, seed=0)
     return m, x, torch.from_numpy(arm.reshape(-1, H, W)), torch.from_numpy(hand.reshape(-1, H, W))

@@ -6,23 +6,17 @@ import numpy as np
 import pytest
 import torch
 
-from torchhand.experiments.paper import USERS
+from tests._helpers.scenes import experiment_states
 from torchhand.features import extract_features
-from torchhand.model.hand import load_model
 from torchhand.model.symmetry import mirror_symmetry
-from torchhand.synth import TaperedHand, render_masks, render_tapered_masks, synthesize_motion
-from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
+from torchhand.synth import TaperedHand, render_masks, render_tapered_masks
 
 H, W = 240, 320
 
 
 @pytest.fixture(scope="module")
 def scene():
-    m = load_model("two_finger")
-    shape = torch.tensor(USERS["r13_35"], dtype=torch.float64).expand(2, -1)
-    x = synthesize_motion(m, shape, 12, torch.Generator().manual_seed(4),
-                          experiment_motion(SilhouetteExperiment()))[:, ::4]  # (2, 3, n)
-    return m, x
+    return experiment_states("r13_35", B=2, T=12, seed=4, every=4)  # x (2, 3, n)
 
 
 def _iou(a, b):
