@@ -53,13 +53,10 @@ class TaperedHand:
 
 def _radii(model: HandModel, taper: float) -> tuple[np.ndarray, np.ndarray]:
     """(S,) factors of each link's model radius at its start and its end."""
-    finger = model.links.finger.numpy()
-    S = len(finger)
-    rank = np.zeros(S)
-    count = np.bincount(finger)
-    for f in range(len(count)):  # links are stored finger by finger, base to tip
-        rank[finger == f] = np.arange(count[f])
-    frac_a, frac_b = rank / count[finger], (rank + 1) / count[finger]
+    finger = model.links.finger.numpy()  # stored finger by finger, base to tip
+    rank = np.arange(len(finger)) - np.searchsorted(finger, finger)  # along the finger
+    count = np.bincount(finger)[finger]
+    frac_a, frac_b = rank / count, (rank + 1) / count
     return 1 + taper * (0.5 - frac_a), 1 + taper * (0.5 - frac_b)
 
 
