@@ -44,7 +44,7 @@ __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
 def _default_tracker() -> TrackerConfig:
     return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0,
                          accel_std_deg=2.5, init_quat_std=0.05, init_translation_std=4.0,
-                         reject_below=4.0)
+                         reject_below=4.0, report_truncated=True)
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ class PipelineConfig:
 class SilhouetteTrack:
     """Per-frame results of B sequences."""
 
-    mean: Tensor  # (B, T, n) the most probable hypothesis
+    mean: Tensor  # (B, T, n) the most probable hypothesis (truncated: report_truncated)
     std: Tensor  # (B, T, n)
     n_live: Tensor  # (B, T) hypotheses alive
     spawned: Tensor  # (B, T) branches spawned
@@ -462,10 +462,13 @@ class SilhouetteTracker:
             secs["filter"] += t3 - t2
             bi = hs.best
             ar = torch.arange(B)
-            out["mean"].append(hs.mean[ar, bi])
-            out["std"].append(hs.cov[ar, bi].diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+            m_b, c_b = hs.mean[ar, bi], hs.cov[ar, bi]
+            if cfg.tracker.report_truncated:
+                m_b, c_b = self.filter.ekf.truncated(m_b, c_b)
+            out["mean"].append(m_b)
+            out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             if keep_cov:
-                out["cov"].append(hs.cov[ar, bi])
+                out["cov"].append(c_b)
             out["live"].append(hs.n_live)
             out["sp"].append(info["spawned"])
             out["rej"].append(info["rejected"])

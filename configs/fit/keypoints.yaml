@@ -47,6 +47,9 @@ keypoints:
   truncate: true
   # Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule).
   skip_above: 1.0
+  # report each frame's estimate truncated by the constraints, as the next prediction will be
+  # (the update can carry the mean past a bound); false: the paper's posterior.
+  report_truncated: false
   # Lines whose predicted segment is shorter than this are not used (no direction).
   min_line_px: 20.0
   # Capacity H of the multi-hypothesis tracker: mirror-depth branches kept per sequence.

@@ -209,20 +209,35 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     the wrist. The constraints truncate the prediction, and the update may then move the mean
     past a bound where the data ask for it (this hand's fingers are longer than the model's
     ranges allow: r21 / r23 end 2σ, 5 px, past theirs): within the row's own 3σ. (A bound of 1
-    in state units, as this test had, let angles stray by up to a radian.)"""
+    in state units, as this test had, let angles stray by up to a radian.) The reported
+    estimate (``report_truncated``, the pipeline's default) is that belief truncated."""
+    from dataclasses import replace
+
+    from torchhand.filter import truncate
+
     model = load_model(name)
-    masks = np.stack([_foreign_masks(4, s) for s in (0, 1)])
-    out = SilhouetteTracker(model, _small_config()).track(torch.from_numpy(masks), keep_cov=True)
+    masks = torch.from_numpy(np.stack([_foreign_masks(4, s) for s in (0, 1)]))
+    cfg = _small_config()
+    assert cfg.tracker.report_truncated
+    plain_cfg = replace(cfg, tracker=replace(cfg.tracker, report_truncated=False))
+    out = SilhouetteTracker(model, plain_cfg).track(masks, keep_cov=True)
     assert torch.isfinite(out.mean).all() and torch.isfinite(out.std).all()
     assert (out.n_live >= 1).all()
-    A = torch.as_tensor(model.constraints.A, dtype=torch.float64)
-    row_sd = torch.einsum("kn,bnm,km->bk", A, out.cov.reshape(-1, model.n, model.n).double(),
-                          A).clamp(min=0).sqrt()
-    x = out.mean.reshape(-1, model.n).double()
+    n = model.n
+    A, upper, lower = model.constraints.tensors(torch.zeros((), dtype=torch.float64))
+    x, P = out.mean.reshape(-1, n).double(), out.cov.reshape(-1, n, n).double()
+    row_sd = torch.einsum("kn,bnm,km->bk", A, P, A).clamp(min=0).sqrt()
     v = torch.as_tensor(model.constraints.violation(x.numpy()))
     assert (v <= 3 * row_sd).all()
-    f = extract_features(torch.from_numpy(masks.reshape(-1, *masks.shape[2:])))
+    f = extract_features(masks.reshape(-1, *masks.shape[2:]))
     assert f.forearm.all()
+    rep = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
+    m, c = truncate(out.mean.reshape(-1, n), out.cov.reshape(-1, n, n), A.float(),
+                    upper.float(), lower.float(), cfg.tracker.skip_above)
+    torch.testing.assert_close(rep.mean.reshape(-1, n), m, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(rep.cov.reshape(-1, n, n), c, rtol=1e-5, atol=1e-4)
+    v_rep = model.constraints.violation(rep.mean.reshape(-1, n).double().numpy())
+    assert v.max() > 1.0 and v_rep.max() < 1e-3  # the update's estimate is out, the report in
 
 
 def test_a_lost_track_is_found_again_by_the_global_search(model):

@@ -227,6 +227,36 @@ def test_one_hypothesis_is_exactly_the_constrained_ekf(model, scenario):
     assert (mh.n_live == 1).all() and (mh.spawned == 0).all() and (mh.rejected == 0).all()
 
 
+@pytest.mark.parametrize("H", [1, 4])
+def test_report_truncated_reports_the_truncation_and_filters_alike(model, scenario, H):
+    """The reported belief is the public ``truncate`` of the update's, frame by frame; the
+    filter itself (likelihoods, hypotheses) runs the same. With one hypothesis it is still
+    the constrained EKF's report."""
+    from torchhand.filter import truncate
+
+    mean, cov = _belief(model, scenario.x[:, 0])
+    cfg = replace(CFG, hypotheses=H)
+    plain = MultiHypothesisEKF(model, cfg).run(scenario.y, mean, cov, scenario.visible)
+    cut = MultiHypothesisEKF(model, replace(cfg, report_truncated=True)).run(
+        scenario.y, mean, cov, scenario.visible)
+    assert torch.equal(cut.log_likelihood, plain.log_likelihood)
+    assert torch.equal(cut.n_live, plain.n_live)
+    A, upper, lower = model.constraints.tensors(mean)
+    B, T, n = plain.mean.shape
+    m, c = truncate(plain.mean.reshape(B * T, n), plain.cov.reshape(B * T, n, n), A, upper,
+                    lower, cfg.skip_above)
+    torch.testing.assert_close(cut.mean, m.reshape(B, T, n), rtol=0, atol=1e-12)
+    torch.testing.assert_close(cut.cov, c.reshape(B, T, n, n), rtol=0, atol=1e-12)
+    # it moves the reports inside where the update had left them outside
+    v0 = model.constraints.violation(plain.mean.reshape(-1, n).numpy()).max(-1)
+    v1 = model.constraints.violation(cut.mean.reshape(-1, n).numpy()).max(-1)
+    assert v0.max() > 1e-3 and (v1 <= v0 + 1e-9).all() and v1.max() < 0.2 * v0.max()
+    if H == 1:
+        ekf = ConstrainedEKF(model, replace(cfg, report_truncated=True)).run(
+            scenario.y, mean, cov, scenario.visible)
+        assert torch.equal(ekf.mean, cut.mean) and torch.equal(ekf.cov, cut.cov)
+
+
 def test_multi_beats_single_on_the_ambiguity_scenario(model):
     """A small version of scripts/ambiguity.py: the true branch survives where the single EKF
     takes the wrong one (the full 200-seed figure lives in the script)."""

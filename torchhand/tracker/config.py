@@ -37,6 +37,11 @@ class TrackerConfig:
     """Cut the predicted density by the model's constraints (False: the plain EKF)."""
     skip_above: float = 1.0
     """Skip a constraint whose normalised distance c_k exceeds this (paper's skip rule)."""
+    report_truncated: bool = False
+    """Report each frame's estimate (mean, std, covariance) truncated by the constraints, as
+    the next prediction will be, instead of the update's: the update may carry the mean past
+    a bound where the data disagree with it, and a reported hand should be a possible one.
+    The filter's own belief is the same either way (False: the paper's posterior)."""
     min_line_px: float = 20.0
     """Lines whose predicted segment is shorter than this are not used (no direction)."""
     hypotheses: int = 8

@@ -115,6 +115,16 @@ class ConstrainedEKF:
             self._consts[key] = (Q, A, upper, lower, r**2)  # R diagonal, as a vector
         return self._consts[key]
 
+    def truncated(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+        """The belief ``(B, n), (B, n, n)`` truncated by the model's constraints (eqs. 19-27),
+        skipping rows farther out than ``config.skip_above``."""
+        _, A, upper, lower, _ = self._tensors(mean)
+        if not A.shape[0]:
+            return mean, cov
+        B = mean.shape[0]
+        return _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
+                              lower.expand(B, -1), self.config.skip_above)
+
     def predict(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
         """The motion model (eqs. 3, 5): ``(B, n), (B, n, n)`` -> the prediction."""
         Q, *_ = self._tensors(mean)
@@ -150,12 +160,10 @@ class ConstrainedEKF:
         Returns:
             ``(mean, cov, log_likelihood (B,))``.
         """
-        _, A, upper, lower, R = self._tensors(mean)
+        R = self._tensors(mean)[4]
         R = R.expand(mean.shape[0], -1) if noise_var is None else noise_var.to(mean)
-        B = mean.shape[0]
-        if self.config.truncate and A.shape[0]:
-            mean, cov = _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
-                                       lower.expand(B, -1), self.config.skip_above)
+        if self.config.truncate:
+            mean, cov = self.truncated(mean, cov)
         obs = self.model.observation
         sel = self.rows
         residual = obs.residual
@@ -232,7 +240,8 @@ class ConstrainedEKF:
         for t in range(dims["T"]):
             mean, cov, ll = self.step(mean, cov, y[:, t], None if visible is None else visible[:, t],
                                       predict=t > 0)
-            means.append(mean)
-            covs.append(cov if keep_cov else torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1)))
+            m, c = self.truncated(mean, cov) if self.config.report_truncated else (mean, cov)
+            means.append(m)
+            covs.append(c if keep_cov else torch.diag_embed(c.diagonal(dim1=-2, dim2=-1)))
             lls.append(ll)
         return Track(torch.stack(means, 1), torch.stack(covs, 1), torch.stack(lls, 1))
