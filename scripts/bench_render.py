@@ -57,7 +57,7 @@ from torchhand.render.primitives import Primitives
 from torchhand.render.score import energy_of_primitives
 from torchhand.render.soft import auto_chunk, grid_primitives
 from torchhand.synth import Motion, synthesize_motion
-from torchhand.synth.silhouettes import SHIFT, primitive_polygons, render_masks
+from torchhand.synth.silhouettes import SHIFT, fixed_point, primitive_polygons, render_masks
 
 MODEL = "two_finger"
 N = 4096
@@ -123,8 +123,7 @@ def measure_torchhand(model, x, target_mask: np.ndarray, res: int, repeats: int,
 
 def measure_opencv(model, x, target_mask: np.ndarray, res: int, repeats: int) -> dict:
     stad, corners, _ = primitive_polygons(model, x[0], res / IMAGE)
-    fix = lambda p: np.round(p * (1 << SHIFT)).astype(np.int32)
-    stad, corners = fix(stad), fix(corners)
+    stad, corners = fixed_point(stad), fixed_point(corners)
     tgt = target_mask.astype(bool)
 
     def run():

@@ -462,9 +462,7 @@ class SilhouetteTracker:
             secs["filter"] += t3 - t2
             bi = hs.best
             ar = torch.arange(B)
-            m_b, c_b = hs.mean[ar, bi], hs.cov[ar, bi]
-            if cfg.tracker.report_truncated:
-                m_b, c_b = self.filter.ekf.truncated(m_b, c_b)
+            m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             if keep_cov:

@@ -116,16 +116,27 @@ def fill_mask(stadiums: np.ndarray, corners: np.ndarray, height: int, width: int
     """
     f = supersample
     img = np.zeros((height * f, width * f), np.uint8)
-    fix = lambda p: np.round(((p + 0.5) * f - 0.5) * (1 << SHIFT)).astype(np.int32)
     shrink = 0.5 if f > 1 else 0.0
     for s, poly in enumerate(stadiums):
         if keep is None or keep[s]:
-            cv2.fillConvexPoly(img, fix(_shrink_convex(poly, shrink / f)), 1, cv2.LINE_8, SHIFT)
+            cv2.fillConvexPoly(img, fixed_point(_shrink_convex(poly, shrink / f), f), 1,
+                               cv2.LINE_8, SHIFT)
     hull = cv2.convexHull(corners.astype(np.float32))[:, 0].astype(np.float64)
-    cv2.fillConvexPoly(img, fix(_shrink_convex(hull, shrink / f)), 1, cv2.LINE_8, SHIFT)
+    cv2.fillConvexPoly(img, fixed_point(_shrink_convex(hull, shrink / f), f), 1, cv2.LINE_8,
+                       SHIFT)
+    return area_threshold(img, height, width, f)
+
+
+def fixed_point(p: np.ndarray, f: int = 1) -> np.ndarray:
+    """Mask-pixel points (..., 2) as cv2's fixed-point coordinates on a canvas f times finer."""
+    return np.round(((p + 0.5) * f - 0.5) * (1 << SHIFT)).astype(np.int32)
+
+
+def area_threshold(canvas: np.ndarray, height: int, width: int, f: int) -> np.ndarray:
+    """A (height f, width f) 0/1 canvas -> (height, width) uint8: pixels over half covered."""
     if f == 1:
-        return img
-    cover = cv2.resize(img.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
+        return canvas
+    cover = cv2.resize(canvas.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
     return (cover > 0.5).astype(np.uint8)
 
 

@@ -24,7 +24,8 @@ import numpy as np
 from torch import Tensor
 
 from ..model.hand import HandModel
-from .silhouettes import SHIFT, _ragged, check_hide, projected_geometry
+from .silhouettes import (SHIFT, _ragged, area_threshold, check_hide, fixed_point,
+                          projected_geometry)
 
 __all__ = ["TaperedHand", "render_tapered_masks"]
 
@@ -154,25 +155,25 @@ def render_tapered_masks(model: HandModel, x: Tensor, height: int = 240, width: 
                       b - rb[..., None] * n, a - ra[..., None] * n], -2)  # (M, S, 4, 2)
     keep = lk.finger.numpy()[None] != hide.reshape(-1, 1)  # (M, S)
     f = supersample
-    fix = lambda p: np.round(((p + 0.5) * f - 0.5) * (1 << SHIFT)).astype(np.int32)
+    fill = lambda canvas, poly: cv2.fillConvexPoly(  # noqa: E731
+        canvas, fixed_point(poly, f), 1, cv2.LINE_8, SHIFT)
+    disc = lambda canvas, c, rad: cv2.circle(  # noqa: E731
+        canvas, tuple(int(v) for v in fixed_point(c, f)), int(round(rad * f * (1 << SHIFT))),
+        1, -1, cv2.LINE_8, SHIFT)
     rng = np.random.default_rng(seed)
     out = np.empty((B * T, height, width), np.uint8)
     for i in range(B * T):  # per image, as any OpenCV reference
         canvas = np.zeros((height * f, width * f), np.uint8)
-        for poly, discs, rad in _rounded_palm(corners[i], look.palm_round):
-            cv2.fillConvexPoly(canvas, fix(poly), 1, cv2.LINE_8, SHIFT)
-            for c in discs:
-                cv2.circle(canvas, tuple(int(v) for v in fix(c)),
-                           int(round(rad * f * (1 << SHIFT))), 1, -1, cv2.LINE_8, SHIFT)
+        for poly, centres, rad in _rounded_palm(corners[i], look.palm_round):
+            fill(canvas, poly)
+            for c in centres:
+                disc(canvas, c, rad)
         if look.forearm > 0:
-            cv2.fillConvexPoly(canvas, fix(arm_px[i]), 1, cv2.LINE_8, SHIFT)
+            fill(canvas, arm_px[i])
         for s in np.flatnonzero(keep[i]):
-            cv2.fillConvexPoly(canvas, fix(quads[i, s]), 1, cv2.LINE_8, SHIFT)
-            for c, rad in ((a[i, s], ra[i, s]), (b[i, s], rb[i, s])):
-                cv2.circle(canvas, tuple(int(v) for v in fix(c)),
-                           int(round(rad * f * (1 << SHIFT))), 1, -1, cv2.LINE_8, SHIFT)
-        m = canvas if f == 1 else (cv2.resize(canvas.astype(np.float32), (width, height),
-                                              interpolation=cv2.INTER_AREA) > 0.5)
-        m = m.astype(np.uint8)
+            fill(canvas, quads[i, s])
+            disc(canvas, a[i, s], ra[i, s])
+            disc(canvas, b[i, s], rb[i, s])
+        m = area_threshold(canvas, height, width, f)
         out[i] = _ragged(m, rng) if ragged else m
     return out.reshape(B, T, height, width)

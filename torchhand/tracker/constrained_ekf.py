@@ -125,6 +125,11 @@ class ConstrainedEKF:
         return _truncate_impl(mean, cov, A.expand(B, -1, -1), upper.expand(B, -1),
                               lower.expand(B, -1), self.config.skip_above)
 
+    def reported(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+        """The belief as a frame's estimate is reported: :meth:`truncated` where
+        ``config.report_truncated``, else as given."""
+        return self.truncated(mean, cov) if self.config.report_truncated else (mean, cov)
+
     def predict(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
         """The motion model (eqs. 3, 5): ``(B, n), (B, n, n)`` -> the prediction."""
         Q, *_ = self._tensors(mean)
@@ -240,7 +245,7 @@ class ConstrainedEKF:
         for t in range(dims["T"]):
             mean, cov, ll = self.step(mean, cov, y[:, t], None if visible is None else visible[:, t],
                                       predict=t > 0)
-            m, c = self.truncated(mean, cov) if self.config.report_truncated else (mean, cov)
+            m, c = self.reported(mean, cov)
             means.append(m)
             covs.append(c if keep_cov else torch.diag_embed(c.diagonal(dim1=-2, dim2=-1)))
             lls.append(ll)

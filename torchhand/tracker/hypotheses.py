@@ -403,10 +403,8 @@ class MultiHypothesisEKF:
             else:
                 hs, info = self.step(hs, y[:, t], vis)
             b = hs.best
-            m = _gather_slots(hs.mean, b[:, None])[:, 0]
-            c = _gather_slots(hs.cov, b[:, None])[:, 0]
-            if self.config.report_truncated:
-                m, c = self.ekf.truncated(m, c)
+            m, c = self.ekf.reported(_gather_slots(hs.mean, b[:, None])[:, 0],
+                                     _gather_slots(hs.cov, b[:, None])[:, 0])
             out["mean"].append(m)
             out["cov"].append(c if keep_cov else torch.diag_embed(c.diagonal(dim1=-2, dim2=-1)))
             out["ll"].append(info["log_likelihood"].gather(1, b[:, None])[:, 0])
