@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as Fn
 from torch import Tensor
 
+from ..core.distance import exact_distance
+
 __all__ = ["SignedDistance"]
 
 
@@ -71,8 +73,8 @@ class SignedDistance:
             if empty[i] or mi.all():
                 continue
             inside = mi.astype(np.uint8)
-            d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-            d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            d_out = exact_distance(1 - inside)
+            d_in = exact_distance(inside)
             # the boundary lies half way between an inside and an outside pixel centre
             sdt = np.where(inside > 0, 0.5 - d_in, d_out - 0.5).astype(np.float32)
             maps[i, 0] = sdt

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..core.distance import exact_distance
 from .lines import robust_line_np
 
 __all__ = ["PalmRegion", "find_palm", "find_wrist", "fit_palm_sides", "ramp"]
@@ -44,7 +45,7 @@ def find_palm(mask: np.ndarray, contour: np.ndarray, open_ratio: float) -> PalmR
     crop = np.zeros((h + 2 * g, w + 2 * g), np.uint8)
     crop[g:g + h, g:g + w] = mask[y:y + h, x:x + w]
     offset = np.array([x - g, y - g], np.float64)
-    dt = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dt = exact_distance(crop)
     _, r, _, (mx, my) = cv2.minMaxLoc(dt)
     if r < 2.0:
         return None
@@ -54,7 +55,7 @@ def find_palm(mask: np.ndarray, contour: np.ndarray, open_ratio: float) -> PalmR
     cx, cy = xs[near].mean(), ys[near].mean()
     rad = open_ratio * r
     core = (dt > rad).astype(np.uint8)
-    grown = cv2.distanceTransform(1 - core, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    grown = exact_distance(1 - core)
     opened = ((grown <= rad) & (crop > 0)).astype(np.uint8)
     _, lab = cv2.connectedComponents(opened, connectivity=8)
     label = lab[int(round(cy)), int(round(cx))] or lab[my, mx]
