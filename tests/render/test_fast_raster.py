@@ -129,3 +129,49 @@ def test_compiled_kernel_falls_back_to_eager_with_a_warning(scene, monkeypatch):
         again = energy_of_primitives(pr, 2, tgt, compiled=True)  # no second warning
     torch.testing.assert_close(got, want, **TOL[F64])
     torch.testing.assert_close(again, want, **TOL[F64])
+
+
+def _energy_and_grad(pr: Primitives, tgt, **kw):
+    pr = _with_grad(pr)
+    e = energy_of_primitives(pr, 2, tgt, **kw)
+    w = torch.linspace(0.5, 1.5, e.numel(), dtype=e.dtype).view_as(e)  # distinct weights
+    grads = torch.autograd.grad((e * w).sum(), (pr.a, pr.b, pr.radius, pr.centre, pr.gen))
+    return e.detach(), grads
+
+
+@pytest.mark.slow  # compiles the kernel's backward too (~30 s with a cold cache)
+@pytest.mark.parametrize("chunk", [None, 5])
+def test_compiled_energy_gradient_equals_autograd(scene, chunk):
+    """With a gradient, the compiled kernel's energies and its compiled backward equal the
+    autograd path's (float64), a hand off the grid included."""
+    m, x, target = scene
+    x = x.clone()
+    x[1, 2, 0] += 5000.0
+    tgt = prepare_target(target, 3.0, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    e0, g0 = _energy_and_grad(pr, tgt)
+    e1, g1 = _energy_and_grad(pr, tgt, compiled=True, chunk=chunk)
+    torch.testing.assert_close(e1, e0, **TOL[F64])
+    assert max(float(g.abs().amax()) for g in g0) > 1e-3  # the energy has a slope here
+    for a, b in zip(g1, g0):
+        # the autograd path takes sqrt(d² + 1e-12) (a finite gradient on a capsule's axis)
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
+
+
+def test_compiled_gradient_falls_back_to_autograd_with_a_warning(scene, monkeypatch):
+    from torchhand.render import fast
+
+    def broken():
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(fast, "compiled_kernel", broken)
+    monkeypatch.setattr(fast, "_BROKEN", [])
+    m, x, target = scene
+    tgt = prepare_target(target, 3.0, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    e0, g0 = _energy_and_grad(pr, tgt)
+    with pytest.warns(RuntimeWarning, match="compiled kernel failed"):
+        e1, g1 = _energy_and_grad(pr, tgt, compiled=True)
+    torch.testing.assert_close(e1, e0, **TOL[F64])
+    for a, b in zip(g1, g0):
+        torch.testing.assert_close(a, b, **TOL[F64])

@@ -32,7 +32,7 @@ from torch import Tensor
 from .primitives import Primitives
 from .soft import CUT, TILE, Grid, _capsule_frames, _palm_frames
 
-__all__ = ["compiled_kernel", "fast_chunk", "fast_energy_sums", "fast_tiled_sdf", "needs_grad"]
+__all__ = ["compiled_energy_sums", "compiled_kernel", "fast_chunk", "fast_energy_sums", "fast_tiled_sdf", "needs_grad"]
 
 _EPS = 1.0 / (1.0 + math.exp(CUT))
 _BROKEN: list = []  # the error that disabled the compiled kernel, if one did
@@ -210,14 +210,10 @@ def fast_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float, cuto
     (M, 5), the sums of :func:`~torchhand.render.score.energy_of_primitives`; ``seq`` (M,) is
     each hand's target. ``compiled``: the fused ``torch.compile`` kernel (see
     :func:`compiled_kernel`) instead of the eager rank blocks."""
-    if compiled and not _BROKEN:
-        try:
-            return _compiled_sums(pr, seq, target, sharpness, cutoff)
-        except Exception as err:  # no C++ compiler, an unsupported platform: score eagerly
-            _BROKEN.append(err)
-            warnings.warn(f"torchhand.render: the compiled kernel failed ({type(err).__name__}:"
-                          f" {str(err)[:200]}); scoring with the eager path from now on",
-                          RuntimeWarning, stacklevel=2)
+    if compiled:
+        got = compiled_energy_sums(pr, seq, target, sharpness, cutoff)
+        if got is not None:
+            return got
     grid, tau = target.grid, target.truncation
     out = pr.a.new_zeros(pr.M, 5)
     got = _raster(pr, grid, cutoff + grid.half_diagonal)
@@ -234,6 +230,24 @@ def fast_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float, cuto
                        torch.linalg.vecdot(maps[:, 0], sdf.clamp_(0, tau)) * (1.0 / tau),
                        target.count.view(-1).index_select(0, flat)], -1)
     return out.index_add_(0, hand, per)
+
+
+def compiled_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
+                         cutoff: float) -> Tensor | None:
+    """The sums of :func:`fast_energy_sums` by the compiled kernel, differentiable w.r.t. ``pr``
+    where it needs a gradient (torch.compile derives the fused backward: a gradient step of
+    refinement costs ~2/3 of the autograd path's). None where compiling failed (warned once;
+    the caller then takes an eager path)."""
+    if _BROKEN:
+        return None
+    try:
+        return _compiled_sums(pr, seq, target, sharpness, cutoff)
+    except Exception as err:  # no C++ compiler, an unsupported platform: score eagerly
+        _BROKEN.append(err)
+        warnings.warn(f"torchhand.render: the compiled kernel failed ({type(err).__name__}:"
+                      f" {str(err)[:200]}); scoring with the eager path from now on",
+                      RuntimeWarning, stacklevel=3)
+        return None
 
 
 def _flat_tiles(target, seq: Tensor, hand: Tensor, tile: Tensor) -> Tensor:

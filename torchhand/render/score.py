@@ -19,14 +19,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
 from ..core import check_shape
+from ..core.distance import exact_distance
 from ..model.hand import HandModel
-from .fast import fast_chunk, fast_energy_sums, needs_grad
+from .fast import compiled_energy_sums, fast_chunk, fast_energy_sums, needs_grad
 from .primitives import Primitives
 from .soft import (
     CUT,
@@ -92,7 +92,7 @@ def prepare_target(target: Tensor, truncation: float = 3.0, dtype: torch.dtype =
     grid = grid_for(on.shape[1], on.shape[2], dtype, target.device)
     # cv2 gives the distance to the nearest zero pixel: zero the target, measure outside it
     outside = (~on).to(torch.uint8).cpu().numpy()
-    dist = np.stack([cv2.distanceTransform(o, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dist = np.stack([exact_distance(o)
                      for o in outside]) if outside.size else outside.astype(np.float32)
     if not on.any(dim=(1, 2)).all():  # no target pixel: cv2 returns a huge constant
         dist[~on.flatten(1).any(1).cpu().numpy()] = truncation
@@ -131,8 +131,9 @@ def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
         dist_weight: w, of the distance terms.
         scale, origin: the grid (as :func:`~torchhand.render.soft.soft_silhouettes`).
         chunk: hands per chunk (None: automatic). Results do not depend on it.
-        compiled: without autograd, score with the fused ``torch.compile`` kernel (compiled on
-            first use, seconds; see :func:`~torchhand.render.fast.compiled_kernel`).
+        compiled: score with the fused ``torch.compile`` kernel (compiled on first use,
+            seconds; see :func:`~torchhand.render.fast.compiled_kernel`); with autograd its
+            backward is compiled too (once more, on the first gradient).
 
     Differentiable w.r.t. ``x``; run under ``torch.no_grad()`` for ranking (then the fast path
     of :mod:`torchhand.render.fast` is taken, same numbers up to round-off).
@@ -140,7 +141,7 @@ def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
     B, _ = check_states(model, x)
     target = _as_target(target, B, truncation, x)
     pr = grid_primitives(model, x, scale, origin)
-    if chunk is None and needs_grad(pr):
+    if chunk is None and needs_grad(pr) and not compiled:
         chunk = auto_chunk(model, target.grid)
     return energy_of_primitives(pr, B, target, sharpness=sharpness, dist_weight=dist_weight,
                                 chunk=chunk, compiled=compiled)
@@ -173,6 +174,17 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
                 sums.append(fast_energy_sums(pr.select(slice(s, s + chunk)), seq[s:s + chunk],
                                              target, k, cutoff, compiled=compiled))
         return _energy(sums, B, N, target, dist_weight, pr)
+    if compiled:  # the compiled kernel, differentiated by torch.compile
+        step = fast_chunk(grid, True) if chunk is None else chunk
+        for s in range(0, B * N, step):
+            got = compiled_energy_sums(pr.select(slice(s, s + step)), seq[s:s + step], target,
+                                       k, cutoff)
+            if got is None:  # compiling failed (warned): the autograd path below
+                sums = []
+                break
+            sums.append(got)
+        else:
+            return _energy(sums, B, N, target, dist_weight, pr)
     chunk = 128 if chunk is None else chunk
     for s in range(0, B * N, chunk):
         part = pr.select(slice(s, s + chunk))
