@@ -106,10 +106,26 @@ class PipelineConfig:
     """where the features see a forearm (the silhouette runs on past a narrowing and out of
     the image), its pixels beyond the wrist are cleared before the coarse match and the
     outline update (:func:`~torchhand.features.cut_forearm`): the model ends at the wrist."""
+    track_refine_steps: int = 16
+    """tracked frames: Adam steps of the coarse energy on the kept candidates after the
+    search (0: none; the first frame has ``coarse.refine_steps``). Random draws seldom land
+    within a few degrees on every joint at once; the gradient takes them there. In the
+    silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps give candidate
+    recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 / 1.9 / 2.2 / 3.2× the
+    time; ``coarse.compiled`` makes the steps ~1.5× cheaper."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
+    dtype: str = "float32"
+    """of the coarse stage and the filter: "float32", or "float64" for reference runs (batched
+    equals one at a time to ~1e-11 there; in float32 the refinement's steps can grow
+    round-off to ~1e-2 px over a few frames)."""
     seed: int = 0
+
+    def __post_init__(self):
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"PipelineConfig.dtype: expected 'float32' or 'float64', got "
+                             f"{self.dtype!r}")
 
 
 @dataclass
@@ -323,6 +339,14 @@ class SilhouetteTracker:
         secs["recovered"] = secs.get("recovered", 0) + int(injected.sum())
         return hs, CoarseResult(x, s, e, res.evaluated)
 
+    def _refine_tracked(self, res: CoarseResult, target) -> CoarseResult:
+        """Gradient steps of the energy on a tracked frame's kept candidates, judged and
+        ordered by energy alone (the coordinate search already replaced the best by it)."""
+        by_energy = CoarseResult(res.x, torch.where(torch.isfinite(res.log_score),
+                                                    -res.energy / self.config.coarse.temperature,
+                                                    -math.inf), res.energy, res.evaluated)
+        return self.matcher.refine(by_energy, target, steps=self.config.track_refine_steps)
+
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
@@ -398,7 +422,7 @@ class SilhouetteTracker:
                keep_cov: bool) -> SilhouetteTrack:
         B, T = masks.shape[:2]
         cfg = self.config
-        dtype = torch.float32
+        dtype = getattr(torch, cfg.dtype)
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
@@ -442,6 +466,8 @@ class SilhouetteTracker:
                     # result does not depend on the others in its batch
                     g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
                     hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs, wait)
+                if cfg.track_refine_steps:
+                    res = self._refine_tracked(res, target)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

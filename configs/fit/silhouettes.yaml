@@ -234,11 +234,17 @@ silhouettes:
   # the global search's best replaces the coarse match, and joins the hypotheses, when its
   # energy is lower than the tracked one's by this.
   redetect_margin: 0.03
+  # tracked frames: Adam steps of the coarse energy on the kept candidates after the search
+  # (0: none): random draws seldom land within a few degrees on every joint at once. 16
+  # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper).
+  track_refine_steps: 16
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true
+  # of the coarse stage and the filter: float32, or float64 for reference runs.
+  dtype: float32
   # seed of the coarse stage's random draws.
   seed: 0

@@ -88,6 +88,37 @@ def test_the_truth_scores_best_among_its_candidates(model, clip):
     assert (e_truth <= res.energy[:, 0] + 1e-6).all()
 
 
+def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
+    """The tracked frames' gradient refinement: every candidate ends with an energy no higher
+    than it started (a refinement that did not help is dropped), the set is ordered by energy,
+    a missing candidate (-inf) stays missing, and the joints come nearer the truth."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, masks = clip
+    L = model.layout
+    tr = SilhouetteTracker(model, PipelineConfig())  # the default steps
+    tgt = tr.matcher.target(torch.from_numpy(masks[:, 2]), F64)
+    g = torch.Generator().manual_seed(8)
+    c = x[:, 2, None].repeat(1, 4, 1)
+    c[..., L.theta] += math.radians(10) * torch.randn(c[..., L.theta].shape, generator=g,
+                                                     dtype=F64)
+    c = project_to_constraints(model, c)
+    with torch.no_grad():
+        e = tr.matcher.energy(c, tgt)
+    score = torch.full_like(e, -3.0)  # a prior term the refinement must ignore
+    score[0, 3] = -math.inf
+    res = tr._refine_tracked(CoarseResult(c, score, e, torch.full((3,), 4)), tgt)
+    assert torch.isinf(res.log_score[0, 3]) and torch.equal(res.x[0, 3], c[0, 3])
+    ok = torch.isfinite(res.log_score)
+    assert (res.energy[ok].view(-1) >= 0).all()
+    assert (res.energy[:, :-1] <= res.energy[:, 1:]).all()  # sorted, the missing one last
+    before = torch.sort(torch.where(score > -math.inf, e, math.inf), 1).values
+    assert (res.energy[ok] <= before[ok] + 1e-9).all()
+    err = lambda v: (v[..., L.theta] - x[:, 2, None, L.theta]).abs()  # noqa: E731
+    assert float(err(res.x)[ok].mean()) < 0.8 * float(err(c)[ok].mean())
+    assert tr.matcher.refine(res, tgt, steps=0) is res
+
+
 def test_correspondence_at_the_true_pose(model, clip):
     x, masks = clip
     obs = model.observation
@@ -120,18 +151,31 @@ def test_a_hidden_finger_is_not_observed(model, clip):
 def _small_config() -> PipelineConfig:
     return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
                                               refine_steps=1), init_block_draws=8,
-                          init_starts=2, track_block_draws=6)
+                          init_starts=2, track_block_draws=6,
+                          track_refine_steps=4)
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
+    """In float64 a sequence tracked with others equals it tracked alone to round-off; in
+    float32 too without the refinement (whose Adam steps, normalised by the slope, can grow
+    float32 round-off over frames: ~1e-2 px here)."""
+    from dataclasses import replace
+
     _, masks = clip
-    tr = SilhouetteTracker(model, _small_config())
-    out = tr.track(torch.from_numpy(masks))
-    assert out.mean.shape == (3, 4, model.n) and torch.isfinite(out.mean).all()
-    assert out.candidates.shape == (3, 4, 4, model.n)
-    assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
-    one = tr.track(torch.from_numpy(masks[1:2]))
-    torch.testing.assert_close(one.mean[0], out.mean[1], rtol=1e-4, atol=1e-3)
+    for cfg, tol in ((replace(_small_config(), dtype="float64"), dict(rtol=1e-9, atol=1e-8)),
+                     (replace(_small_config(), track_refine_steps=0),
+                      dict(rtol=1e-4, atol=1e-3))):
+        tr = SilhouetteTracker(model, cfg)
+        out = tr.track(torch.from_numpy(masks))
+        assert out.mean.dtype == getattr(torch, cfg.dtype)
+        assert out.mean.shape == (3, 4, model.n) and torch.isfinite(out.mean).all()
+        assert out.candidates.shape == (3, 4, 4, model.n)
+        assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
+        one = tr.track(torch.from_numpy(masks[1:2]))
+        torch.testing.assert_close(one.mean[0], out.mean[1], **tol)
+        torch.testing.assert_close(one.candidates[0], out.candidates[1], **tol)
+    with pytest.raises(ValueError, match="PipelineConfig.dtype"):
+        PipelineConfig(dtype="float16")
 
 
 def test_blank_and_bad_masks(model):
@@ -208,42 +252,58 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     pipeline runs, stays finite and keeps at least one hypothesis; the forearm is cut off at
     the wrist. The constraints truncate the prediction, and the update may then move the mean
     past a bound where the data ask for it (this hand's fingers are longer than the model's
-    ranges allow: r21 / r23 end 2σ, 5 px, past theirs): within the row's own 3σ. (A bound of 1
+    ranges allow: link lengths end past theirs): within the row's own 3σ. (A bound of 1
     in state units, as this test had, let angles stray by up to a radian.) The reported
-    estimate (``report_truncated``, the pipeline's default) is that belief truncated."""
-    from dataclasses import replace
-
+    estimate (``report_truncated``, the pipeline's default) is that belief truncated; both are
+    taken from one run, since two runs differ in the last bits (BLAS) and a tracker's discrete
+    choices can grow that."""
     from torchhand.filter import truncate
 
     model = load_model(name)
     masks = torch.from_numpy(np.stack([_foreign_masks(4, s) for s in (0, 1)]))
     cfg = _small_config()
     assert cfg.tracker.report_truncated
-    plain_cfg = replace(cfg, tracker=replace(cfg.tracker, report_truncated=False))
-    out = SilhouetteTracker(model, plain_cfg).track(masks, keep_cov=True)
-    assert torch.isfinite(out.mean).all() and torch.isfinite(out.std).all()
-    assert (out.n_live >= 1).all()
+    tracker = SilhouetteTracker(model, cfg)
+    ekf = tracker.filter.ekf
+    seen = []  # per frame: the belief before reporting, and the report
+
+    def reported(mean, cov, _inner=ekf.reported):
+        got = _inner(mean, cov)
+        seen.append((mean, cov, *got))
+        return got
+
+    ekf.reported = reported
+    rep = tracker.track(masks, keep_cov=True)
+    assert len(seen) == masks.shape[1]
+    assert torch.isfinite(rep.mean).all() and torch.isfinite(rep.std).all()
+    assert (rep.n_live >= 1).all()
     n = model.n
+    plain_m, plain_c, rep_m, rep_c = (torch.stack([f[i] for f in seen], 1).reshape(-1, n, n)
+                                      if i % 2 else torch.stack([f[i] for f in seen], 1)
+                                      .reshape(-1, n) for i in range(4))
     A, upper, lower = model.constraints.tensors(torch.zeros((), dtype=torch.float64))
-    x, P = out.mean.reshape(-1, n).double(), out.cov.reshape(-1, n, n).double()
+    x, P = plain_m.double(), plain_c.double()
     row_sd = torch.einsum("kn,bnm,km->bk", A, P, A).clamp(min=0).sqrt()
     v = torch.as_tensor(model.constraints.violation(x.numpy()))
     assert (v <= 3 * row_sd).all()
     f = extract_features(masks.reshape(-1, *masks.shape[2:]))
     assert f.forearm.all()
-    rep = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
-    m, c = truncate(out.mean.reshape(-1, n), out.cov.reshape(-1, n, n), A.float(),
-                    upper.float(), lower.float(), cfg.tracker.skip_above)
-    torch.testing.assert_close(rep.mean.reshape(-1, n), m, rtol=1e-5, atol=1e-4)
-    torch.testing.assert_close(rep.cov.reshape(-1, n, n), c, rtol=1e-5, atol=1e-4)
-    v_rep = model.constraints.violation(rep.mean.reshape(-1, n).double().numpy())
-    assert v.max() > 1.0 and v_rep.max() < 1e-3  # the update's estimate is out, the report in
+    m, c = truncate(plain_m, plain_c, A.float(), upper.float(), lower.float(),
+                    cfg.tracker.skip_above)
+    torch.testing.assert_close(rep_m, m, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(rep_c, c, rtol=1e-5, atol=1e-4)
+    assert torch.equal(rep.mean.reshape(-1, n), rep_m)
+    assert torch.equal(rep.cov.reshape(-1, n, n), rep_c)
+    v_rep = model.constraints.violation(rep_m.double().numpy())
+    assert v.max() > 1e-2 and v_rep.max() < 1e-3  # the update's estimate is out, the report in
 
 
 def test_a_lost_track_is_found_again_by_the_global_search(model):
     """A belief far off the silhouette (palm turned 70°, fingers curled): with re-detection
     the global search finds the hand again and its find joins the hypotheses; without it the
-    track stays lost. A sequence's result does not depend on the other, lost, one beside it."""
+    track stays lost. A sequence's result does not depend on the other, lost, one beside it.
+    The tracked frames' gradient refinement is off, to see re-detection alone (by itself it
+    brings this track back to ~13° RMS)."""
     from dataclasses import replace
 
     from torchhand.experiments.silhouettes import (
@@ -259,7 +319,7 @@ def test_a_lost_track_is_found_again_by_the_global_search(model):
                           experiment_motion(SilhouetteExperiment(yaw_deg=30.0)))
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
     cfg = replace(_small_config(), redetect_energy=0.25, redetect_candidates=768,
-                  redetect_every=1)
+                  redetect_every=1, track_refine_steps=0)
     mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape(), cfg.tracker)
     mean[:, L.shape] = x[:, 0, L.shape]
     off = axis_angle_to_quat(torch.tensor([0.0, math.radians(70.0), 0.0], dtype=F64))

@@ -169,15 +169,21 @@ class CoarseMatcher:
             todo = todo[kept_e[todo].amin(1) > c.good_energy]
         return CoarseResult(kept_x, kept_s, kept_e, evaluated)
 
-    def refine(self, res: CoarseResult, target: Target, log_prior_fn=None) -> CoarseResult:
+    def refine(self, res: CoarseResult, target: Target, log_prior_fn=None,
+               steps: int | None = None) -> CoarseResult:
         """A few gradient steps of the energy on the kept candidates' pose (t, q, θ), in
-        units where one step moves about ``refine_lr_*``; re-sorted afterwards.
+        units where one step moves about ``refine_lr_*``; each candidate keeps its refinement
+        where that raised its score, and they are re-sorted.
 
         Args:
             log_prior_fn: maps (B, K, n) states to (B, K) log prior (differentiable) or None.
+            steps: Adam steps (None: ``config.refine_steps``). Adam moves each coordinate
+                about one unit per step whatever the slope, so a candidate ``k`` units off
+                needs at least ``k`` steps.
         """
         c = self.config
-        if c.refine_steps == 0:
+        steps = c.refine_steps if steps is None else steps
+        if steps == 0:
             return res
         idx = pose_index(self.model).to(res.x.device)
         unit = torch.empty(idx.numel(), dtype=res.x.dtype, device=res.x.device)
@@ -186,7 +192,9 @@ class CoarseMatcher:
         x0 = res.x.detach()
         u = torch.zeros(x0.shape[:-1] + (idx.numel(),), dtype=x0.dtype, device=x0.device,
                         requires_grad=True)
-        opt = torch.optim.Adam([u], lr=1.0)
+        # eps: a slope under 0.01 per unit step is none (Adam would take a whole step on its
+        # sign, so round-off in a flat direction would move the candidate)
+        opt = torch.optim.Adam([u], lr=1.0, eps=1e-2)
         valid = torch.isfinite(res.log_score)
 
         def states(u):
@@ -194,7 +202,7 @@ class CoarseMatcher:
             x[..., idx] = x0[..., idx] + u * unit
             return x
 
-        for _ in range(c.refine_steps):
+        for _ in range(steps):
             opt.zero_grad()
             x = states(u)
             obj = self.energy(x, target) / c.temperature
