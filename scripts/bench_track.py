@@ -10,7 +10,9 @@ belief at the first frame (the first-frame search is a one-off and timed apart),
 ``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the default
 pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
-``CoarseConfig.compiled``, compiled before the timed calls), ``rows``. ``--workers`` runs the
+``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
+refinement's gradient steps), ``track_fps_no_refine_B1``, ``track_fps_no_refine_B256`` (the
+default with ``track_refine_steps = 0``: what the refinement costs), ``rows``. ``--workers`` runs the
 feature extraction in worker processes (on 2 cores they compete with the coarse stage's
 threads and gained nothing).
 """
@@ -75,7 +77,8 @@ def main(argv=None) -> int:
     model = load_model("two_finger")
     cfg = PipelineConfig(features=dataclasses.replace(PipelineConfig().features,
                                                       workers=a.workers))
-    variants = {"default": cfg}
+    # the default without the tracked frames' gradient refinement: what those steps cost
+    variants = {"default": cfg, "no_refine": dataclasses.replace(cfg, track_refine_steps=0)}
     if not a.no_compiled:
         variants["compiled"] = dataclasses.replace(
             cfg, coarse=dataclasses.replace(cfg.coarse, compiled=True))
