@@ -110,8 +110,9 @@ def test_compiled_energy_equals_eager(scene, chunk):
     torch.testing.assert_close(got, want, **TOL[F64])
 
 
-def test_compiled_kernel_falls_back_to_eager_with_a_warning(scene, monkeypatch):
-    """Where compiling fails (no C++ compiler, say), scoring goes on eagerly, warned once."""
+@pytest.fixture
+def no_compiler(monkeypatch):
+    """Compiling fails, as where there is no C++ compiler; nothing has failed before."""
     from torchhand.render import fast
 
     def broken():
@@ -119,6 +120,10 @@ def test_compiled_kernel_falls_back_to_eager_with_a_warning(scene, monkeypatch):
 
     monkeypatch.setattr(fast, "compiled_kernel", broken)
     monkeypatch.setattr(fast, "_BROKEN", [])
+
+
+def test_compiled_kernel_falls_back_to_eager_with_a_warning(scene, no_compiler):
+    """Where compiling fails (no C++ compiler, say), scoring goes on eagerly, warned once."""
     m, x, target = scene
     tgt = prepare_target(target, 3.0, F64)
     pr = grid_primitives(m, x, 0.5, None)
@@ -158,14 +163,7 @@ def test_compiled_energy_gradient_equals_autograd(scene, chunk):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
 
 
-def test_compiled_gradient_falls_back_to_autograd_with_a_warning(scene, monkeypatch):
-    from torchhand.render import fast
-
-    def broken():
-        raise RuntimeError("no compiler here")
-
-    monkeypatch.setattr(fast, "compiled_kernel", broken)
-    monkeypatch.setattr(fast, "_BROKEN", [])
+def test_compiled_gradient_falls_back_to_autograd_with_a_warning(scene, no_compiler):
     m, x, target = scene
     tgt = prepare_target(target, 3.0, F64)
     pr = grid_primitives(m, x, 0.5, None)
