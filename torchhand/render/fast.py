@@ -17,7 +17,8 @@ autograd:
 
 Opt-in, :func:`compiled_kernel` fuses everything after the culling (the parts that reach a pair
 at each of its pixels, union, soft mask and the four sums) into one ``torch.compile`` kernel,
-called once per group of pairs that the same number of capsules (and the palm or not) reach.
+called once per group of pairs that the same number of capsules (and the palm or not) reach;
+under autograd torch.compile derives its backward (:func:`compiled_energy_sums`).
 ``tiled_sdf`` / ``energy_of_primitives`` dispatch here when no gradient is needed.
 """
 
@@ -32,7 +33,8 @@ from torch import Tensor
 from .primitives import Primitives
 from .soft import CUT, TILE, Grid, _capsule_frames, _palm_frames
 
-__all__ = ["compiled_energy_sums", "compiled_kernel", "fast_chunk", "fast_energy_sums", "fast_tiled_sdf", "needs_grad"]
+__all__ = ["compiled_energy_sums", "compiled_kernel", "fast_chunk", "fast_energy_sums",
+           "fast_tiled_sdf", "needs_grad"]
 
 _EPS = 1.0 / (1.0 + math.exp(CUT))
 _BROKEN: list = []  # the error that disabled the compiled kernel, if one did
