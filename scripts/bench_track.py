@@ -12,9 +12,9 @@ repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the 
 pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
 ``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
 refinement's gradient steps), ``track_fps_no_refine_B1``, ``track_fps_no_refine_B256`` (the
-default with ``track_refine_steps = 0``: what the refinement costs), ``rows``. ``--workers`` runs the
-feature extraction in worker processes (on 2 cores they compete with the coarse stage's
-threads and gained nothing).
+default with ``track_refine_steps = 0``: what the refinement costs), ``rows``. ``--workers``
+runs the feature extraction in worker processes (on 2 cores they compete with the coarse
+stage's threads and gained nothing).
 """
 
 from __future__ import annotations
