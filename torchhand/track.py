@@ -123,6 +123,10 @@ class PipelineConfig:
     seed: int = 0
 
     def __post_init__(self):
+        steps = self.track_refine_steps
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
+                             f"{steps!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"PipelineConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")

@@ -176,6 +176,9 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
         torch.testing.assert_close(one.candidates[0], out.candidates[1], **tol)
     with pytest.raises(ValueError, match="PipelineConfig.dtype"):
         PipelineConfig(dtype="float16")
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="PipelineConfig.track_refine_steps"):
+            PipelineConfig(track_refine_steps=bad)
 
 
 def test_blank_and_bad_masks(model):
