@@ -281,9 +281,8 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     assert torch.isfinite(rep.mean).all() and torch.isfinite(rep.std).all()
     assert (rep.n_live >= 1).all()
     n = model.n
-    plain_m, plain_c, rep_m, rep_c = (torch.stack([f[i] for f in seen], 1).reshape(-1, n, n)
-                                      if i % 2 else torch.stack([f[i] for f in seen], 1)
-                                      .reshape(-1, n) for i in range(4))
+    # (B, T, ...) per quantity, flattened over frames: means (B T, n), covariances (B T, n, n)
+    plain_m, plain_c, rep_m, rep_c = (torch.stack(q, 1).flatten(0, 1) for q in zip(*seen))
     A, upper, lower = model.constraints.tensors(torch.zeros((), dtype=torch.float64))
     x, P = plain_m.double(), plain_c.double()
     row_sd = torch.einsum("kn,bnm,km->bk", A, P, A).clamp(min=0).sqrt()
