@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .coarse.candidates import initial_candidates, pose_index, prior_candidates
+from .coarse.candidates import SearchPrior, initial_candidates, pose_index
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
@@ -113,6 +113,14 @@ class PipelineConfig:
     silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps give candidate
     recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 / 1.9 / 2.2 / 3.2× the
     time; ``coarse.compiled`` makes the steps ~1.5× cheaper."""
+    track_refine_prior: bool = True
+    """the tracked frames' refinement descends the posterior the prior-ordered search scores
+    its draws by (the energy's log-likelihood plus the :class:`~torchhand.coarse.candidates.
+    SearchPrior`'s log prior), not the energy alone: where the silhouette barely tells a
+    joint (depth, a short distal link), the prediction does. In the silhouette experiment (16
+    seeds per user, 16 steps) candidate recall went 0.73 -> 0.80, the joint RMSE 6.2 -> 5.5°,
+    the median r13 error 2.1 / 2.3 -> 1.1 / 1.3 px; twice or four times the prior's weight did
+    worse (recall 0.79, 0.72)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -127,6 +135,9 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
+        if not isinstance(self.track_refine_prior, bool):
+            raise ValueError(f"PipelineConfig.track_refine_prior: expected true or false, got "
+                             f"{self.track_refine_prior!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"PipelineConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")
@@ -343,13 +354,20 @@ class SilhouetteTracker:
         secs["recovered"] = secs.get("recovered", 0) + int(injected.sum())
         return hs, CoarseResult(x, s, e, res.evaluated)
 
-    def _refine_tracked(self, res: CoarseResult, target) -> CoarseResult:
-        """Gradient steps of the energy on a tracked frame's kept candidates, judged and
-        ordered by energy alone (the coordinate search already replaced the best by it)."""
-        by_energy = CoarseResult(res.x, torch.where(torch.isfinite(res.log_score),
-                                                    -res.energy / self.config.coarse.temperature,
-                                                    -math.inf), res.energy, res.evaluated)
-        return self.matcher.refine(by_energy, target, steps=self.config.track_refine_steps)
+    def _refine_tracked(self, res: CoarseResult, target, prior: SearchPrior | None
+                        ) -> CoarseResult:
+        """Gradient steps on a tracked frame's kept candidates, of the posterior the search
+        scores by (energy and ``prior``) or, with ``prior`` None, of the energy alone. The
+        candidates are judged afresh by that objective (the coordinate search replaced the
+        best by energy alone, so its score no longer matched)."""
+        lp = prior.log_prob if prior is not None else None
+        score = -res.energy / self.config.coarse.temperature
+        if lp is not None:
+            score = score + lp(res.x)
+        start = CoarseResult(res.x, torch.where(torch.isfinite(res.log_score), score, -math.inf),
+                             res.energy, res.evaluated)
+        return self.matcher.refine(start, target, log_prior_fn=lp,
+                                   steps=self.config.track_refine_steps)
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
@@ -451,9 +469,9 @@ class SilhouetteTracker:
                 b = hs.best
                 pm = hs.mean[torch.arange(B), b]
                 pc = hs.cov[torch.arange(B), b]
-                cand, lp = prior_candidates(self.model, pm, pc, cfg.coarse.candidates, g,
-                                            spread=cfg.coarse.spread,
-                                            min_std=self.matcher.min_std)
+                prior = SearchPrior(self.model, pm, pc, spread=cfg.coarse.spread,
+                                    min_std=self.matcher.min_std)
+                cand, lp = prior.draw(cfg.coarse.candidates, g)
                 res = self.matcher.select(cand, lp, target)
                 if cfg.track_block_draws:
                     th = self.model.layout.theta
@@ -471,7 +489,8 @@ class SilhouetteTracker:
                     g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
                     hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs, wait)
                 if cfg.track_refine_steps:
-                    res = self._refine_tracked(res, target)
+                    res = self._refine_tracked(res, target,
+                                               prior if cfg.track_refine_prior else None)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

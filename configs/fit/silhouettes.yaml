@@ -238,6 +238,10 @@ silhouettes:
   # (0: none): random draws seldom land within a few degrees on every joint at once. 16
   # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper).
   track_refine_steps: 16
+  # the refinement descends the posterior the search scores its draws by (the energy's
+  # log-likelihood plus the search prior around the prediction), not the energy alone: where
+  # the silhouette barely tells a joint, the prediction does (recall 0.73 -> 0.80).
+  track_refine_prior: true
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from torchhand.coarse.candidates import (
+    SearchPrior,
     normal_draws,
     pose_index,
     prior_candidates,
@@ -107,7 +108,7 @@ def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
         e = tr.matcher.energy(c, tgt)
     score = torch.full_like(e, -3.0)  # a prior term the refinement must ignore
     score[0, 3] = -math.inf
-    res = tr._refine_tracked(CoarseResult(c, score, e, torch.full((3,), 4)), tgt)
+    res = tr._refine_tracked(CoarseResult(c, score, e, torch.full((3,), 4)), tgt, None)
     assert torch.isinf(res.log_score[0, 3]) and torch.equal(res.x[0, 3], c[0, 3])
     ok = torch.isfinite(res.log_score)
     assert (res.energy[ok].view(-1) >= 0).all()
@@ -117,6 +118,75 @@ def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
     err = lambda v: (v[..., L.theta] - x[:, 2, None, L.theta]).abs()  # noqa: E731
     assert float(err(res.x)[ok].mean()) < 0.8 * float(err(c)[ok].mean())
     assert tr.matcher.refine(res, tgt, steps=0) is res
+
+
+def test_search_prior_log_prob_is_the_draws_gaussian(model, clip):
+    """SearchPrior.log_prob is scipy's Gaussian log density over the pose entries, up to its
+    constant, with the widened and floored covariance; for the (unprojected) draws it equals
+    their -|z|²/2; it is differentiable."""
+    from scipy.stats import multivariate_normal
+
+    x, _ = clip
+    L = model.layout
+    mean, cov = initial_belief(model, x[:, 0, L.pose].clone(), model.rough_shape(),
+                               PipelineConfig().tracker)
+    g = torch.Generator().manual_seed(5)
+    A = torch.randn(3, model.n, model.n, generator=g, dtype=F64) * 0.05
+    cov = cov + A @ A.mT  # correlated, as a prediction is
+    floor = torch.linspace(0.01, 0.1, pose_index(model).numel(), dtype=F64)
+    prior = SearchPrior(model, mean, cov, spread=1.7, min_std=floor)
+    idx = pose_index(model)
+    pts = mean[:, None].repeat(1, 5, 1)
+    pts[..., idx] += 0.1 * torch.randn(3, 5, idx.numel(), generator=g, dtype=F64)
+    lp = prior.log_prob(pts)
+    for b in range(3):
+        C = (cov[b][idx][:, idx] * 1.7 ** 2 + torch.diag(floor ** 2)).numpy()
+        ref = multivariate_normal(mean[b, idx].numpy(), C)
+        want = ref.logpdf(pts[b][:, idx].numpy()) - ref.logpdf(mean[b, idx].numpy())
+        np.testing.assert_allclose(lp[b].numpy(), want, rtol=1e-6, atol=1e-9)
+    z = normal_draws(16, idx.numel(), torch.Generator().manual_seed(9), F64)
+    raw = mean[:, None].repeat(1, 16, 1)
+    raw[..., idx] += z @ prior.chol.mT
+    torch.testing.assert_close(prior.log_prob(raw), -0.5 * (z * z).sum(-1).expand(3, -1))
+    _, lp_draw = prior.draw(16, torch.Generator().manual_seed(9))
+    torch.testing.assert_close(lp_draw, -0.5 * (z * z).sum(-1).expand(3, -1))
+    pts.requires_grad_(True)
+    prior.log_prob(pts).sum().backward()
+    assert torch.isfinite(pts.grad).all() and pts.grad[..., idx].abs().sum() > 0
+
+
+def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
+    """With the search prior the tracked refinement ends no lower in posterior score (energy
+    log-likelihood plus log prior) than it started, ordered by it; a tight prior 6° off the
+    truth on every joint pulls the joints towards its mean, away from where the energy alone
+    takes them."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, masks = clip
+    L = model.layout
+    tr = SilhouetteTracker(model, PipelineConfig())
+    tgt = tr.matcher.target(torch.from_numpy(masks[:, 2]), F64)
+    g = torch.Generator().manual_seed(8)
+    c = x[:, 2, None].repeat(1, 4, 1)
+    c[..., L.theta] += math.radians(10) * torch.randn(c[..., L.theta].shape, generator=g,
+                                                     dtype=F64)
+    c = project_to_constraints(model, c)
+    cov = torch.diag_embed(torch.full((3, model.n), math.radians(1) ** 2, dtype=F64))
+    centre = x[:, 2].clone()
+    centre[:, L.theta] += math.radians(6)
+    prior = SearchPrior(model, centre, cov, spread=1.0)
+    with torch.no_grad():
+        e = tr.matcher.energy(c, tgt)
+    res0 = CoarseResult(c, torch.zeros_like(e), e, torch.full((3,), 4))
+    post = lambda r: -r.energy / tr.config.coarse.temperature + prior.log_prob(r.x)  # noqa
+    with_prior = tr._refine_tracked(res0, tgt, prior)
+    torch.testing.assert_close(with_prior.log_score, post(with_prior))
+    assert (with_prior.log_score[:, :-1] >= with_prior.log_score[:, 1:]).all()
+    start = torch.sort(post(res0), 1, descending=True).values
+    assert (with_prior.log_score >= start - 1e-9).all()
+    alone = tr._refine_tracked(res0, tgt, None)
+    off = lambda v: (v[..., L.theta] - centre[:, None, L.theta]).abs().mean()  # noqa: E731
+    assert float(off(with_prior.x)) < 0.5 * float(off(alone.x))
 
 
 def test_correspondence_at_the_true_pose(model, clip):
@@ -179,6 +249,8 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     for bad in (-1, 2.5, True):
         with pytest.raises(ValueError, match="PipelineConfig.track_refine_steps"):
             PipelineConfig(track_refine_steps=bad)
+    with pytest.raises(ValueError, match="PipelineConfig.track_refine_prior"):
+        PipelineConfig(track_refine_prior=1)
 
 
 def test_blank_and_bad_masks(model):

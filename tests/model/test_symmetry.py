@@ -115,4 +115,13 @@ def test_metrics_score_each_sequence_against_its_nearer_labelling(two):
     assert abs(m2["joint_rmse_deg"] - 4.0) < 1e-9
     flip = est.clone()
     flip[:2, 22:] = sym.apply(x[:2, 22:])  # a labelling that changes mid-sequence is an error
-    assert _metrics(_track(flip, x), x, two)["joint_rmse_deg"] > 1.0
+    m3 = _metrics(_track(flip, x), x, two)
+    assert m3["joint_rmse_deg"] > 1.0
+    # candidates: in the sequence's labelling only, or in either (the same silhouette)
+    assert m3["candidate_recall"] < 1.0
+    assert m3["candidate_recall_either_labelling"] == 1.0
+    assert m["candidate_recall_either_labelling"] == 1.0
+    assert _metrics(_track(est2, x), x, two)["candidate_recall_either_labelling"] == 1.0
+    est3 = est.clone()
+    est3[..., two.layout.theta] += math.radians(11.0)
+    assert _metrics(_track(est3, x), x, two)["candidate_recall_either_labelling"] == 0.0

@@ -18,8 +18,8 @@ from torch import Tensor
 from ..model.hand import HandModel
 from ..synth.rotation import axis_angle_to_quat, quat_mul
 
-__all__ = ["normal_draws", "project_to_constraints", "prior_candidates", "pose_index",
-           "initial_candidates"]
+__all__ = ["normal_draws", "project_to_constraints", "SearchPrior", "prior_candidates",
+           "pose_index", "initial_candidates"]
 
 
 def pose_index(model: HandModel) -> Tensor:
@@ -75,6 +75,54 @@ def project_to_constraints(model: HandModel, x: Tensor, iterations: int = 40,
     return x.reshape(shape)
 
 
+class SearchPrior:
+    """The coarse search's Gaussian over the pose entries (:func:`pose_index`): a motion
+    prediction with its std widened by ``spread`` (the search looks further than the filter
+    believes, so a filter that is too sure can be caught) and floored by ``min_std``.
+
+    The prior-ordered draws come from it (:meth:`draw`), and :meth:`log_prob` is the same log
+    prior that scores them, so a candidate refined down the energy's gradient can be judged
+    on the same posterior as the draws.
+
+    Args:
+        mean: (B, n), cov: (B, n, n) the motion prediction.
+        min_std: (d,) floor of the search std per pose entry.
+    """
+
+    def __init__(self, model: HandModel, mean: Tensor, cov: Tensor, *, spread: float = 1.5,
+                 min_std: Tensor | None = None):
+        idx = pose_index(model).to(mean.device)
+        B, n = mean.shape
+        d = idx.numel()
+        C = cov[:, idx][:, :, idx] * spread**2
+        if min_std is not None:
+            C = C + torch.diag_embed(min_std.to(C) ** 2).expand(B, d, d)
+        C = 0.5 * (C + C.mT) + 1e-9 * torch.eye(d, dtype=C.dtype, device=C.device)
+        Lc, info = torch.linalg.cholesky_ex(C)
+        if bool((info != 0).any()):  # a degenerate prediction: fall back to its diagonal
+            Lc = torch.where((info != 0)[:, None, None],
+                             torch.diag_embed(C.diagonal(dim1=-2, dim2=-1).clamp(min=1e-12)
+                                              .sqrt()), Lc)
+        self.model, self.mean, self.chol, self.idx = model, mean, Lc, idx
+
+    def draw(self, N: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+        """``(x (B, N, n), log prior (B, N))``: N candidates per sequence, most probable first
+        (candidate 0 the prediction itself), pulled into the constraints; the log prior is
+        ``-|z|²/2`` of each draw."""
+        B, n = self.mean.shape
+        z = normal_draws(N, self.idx.numel(), generator, self.mean.dtype).to(self.mean.device)
+        x = self.mean[:, None, :].expand(B, N, n).clone()
+        x[..., self.idx] = x[..., self.idx] + z @ self.chol.mT  # (B, N, d)
+        return project_to_constraints(self.model, x), -0.5 * (z * z).sum(-1).expand(B, N)
+
+    def log_prob(self, x: Tensor) -> Tensor:
+        """(B, N, n) states -> (B, N) log prior ``-|L⁻¹ (x - mean)|²/2`` over the pose
+        entries (differentiable; equal to :meth:`draw`'s for an unprojected draw)."""
+        d = (x[..., self.idx] - self.mean[:, None, self.idx]).to(self.chol)
+        z = torch.linalg.solve_triangular(self.chol[:, None], d.unsqueeze(-1), upper=False)
+        return -0.5 * z.squeeze(-1).pow(2).sum(-1)
+
+
 def prior_candidates(model: HandModel, mean: Tensor, cov: Tensor, N: int,
                      generator: torch.Generator, *, spread: float = 1.5,
                      min_std: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -83,29 +131,12 @@ def prior_candidates(model: HandModel, mean: Tensor, cov: Tensor, N: int,
     Args:
         mean: (B, n), cov: (B, n, n) the motion prediction.
         N: candidates per sequence.
-        spread: the prediction's std is widened by this factor (the search looks further
-            than the filter believes, so a filter that is too sure can be caught).
-        min_std: (d,) floor of the search std per pose entry (:func:`pose_index` order).
+        spread, min_std: of the :class:`SearchPrior`.
 
     Returns:
         ``(x (B, N, n), prior (B, N))`` with ``prior = -|z|²/2`` the log prior of each draw.
     """
-    idx = pose_index(model).to(mean.device)
-    B, n = mean.shape
-    d = idx.numel()
-    z = normal_draws(N, d, generator, mean.dtype).to(mean.device)  # (N, d)
-    C = cov[:, idx][:, :, idx] * spread**2
-    if min_std is not None:
-        C = C + torch.diag_embed(min_std.to(C) ** 2).expand(B, d, d)
-    C = 0.5 * (C + C.mT) + 1e-9 * torch.eye(d, dtype=C.dtype, device=C.device)
-    Lc, info = torch.linalg.cholesky_ex(C)
-    if bool((info != 0).any()):  # a degenerate prediction: fall back to its diagonal
-        Lc = torch.where((info != 0)[:, None, None],
-                         torch.diag_embed(C.diagonal(dim1=-2, dim2=-1).clamp(min=1e-12).sqrt()),
-                         Lc)
-    x = mean[:, None, :].expand(B, N, n).clone()
-    x[..., idx] = x[..., idx] + z @ Lc.mT  # (B, N, d)
-    return project_to_constraints(model, x), -0.5 * (z * z).sum(-1).expand(B, N)
+    return SearchPrior(model, mean, cov, spread=spread, min_std=min_std).draw(N, generator)
 
 
 def initial_candidates(model: HandModel, wrist: Tensor, direction: Tensor, scale: Tensor,

@@ -21,7 +21,11 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
     ``r13_abs_err_median_px``  median over seeds of |r13 error| at the last frame;
     ``r13_coverage_2sigma``    fraction of seeds with the true r13 within ±2σ there;
     ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
-                               candidates, within 10° on every joint.
+                               candidates, within 10° on every joint (in the sequence's
+                               labelling); ``candidate_recall_either_labelling`` where a
+                               candidate may match either labelling of the frame's truth
+                               (they give the same silhouette, so the coarse stage cannot
+                               tell them apart).
 """
 
 from __future__ import annotations
@@ -92,22 +96,28 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     sse = err[:, first:].pow(2).mean((1, 2))  # (B,)
     mirrored = torch.zeros_like(sse, dtype=torch.bool)
     labelled_rmse = float(torch.rad2deg(sse.mean().sqrt()))
+    x_other = x  # the other labelling of each sequence's truth (itself without a symmetry)
     if sym is not None:
         xm = sym.apply(x)
         err_m = _wrap(track.mean[..., L.theta] - xm[..., L.theta])
         mirrored = err_m[:, first:].pow(2).mean((1, 2)) < sse
+        x_other = torch.where(mirrored[:, None, None], x, xm)
         x = torch.where(mirrored[:, None, None], xm, x)
         err = torch.where(mirrored[:, None, None], err_m, err)
     i13 = L.index("r13")
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
     cand = _wrap(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
+    cand_o = _wrap(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
+    within_either = torch.minimum(cand.abs().amax(-1), cand_o.abs().amax(-1)).amin(-1) \
+        <= math.radians(recall_deg)
     return {"joint_rmse_deg": float(torch.rad2deg(err[:, first:].pow(2).mean().sqrt())),
             "joint_rmse_deg_labelled": labelled_rmse,
             "mirror_labelled_fraction": float(mirrored.double().mean()),
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
             "candidate_recall": float(within.double().mean()),
+            "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
             "observed_rows_per_frame": float(track.observed_rows.double().mean()),
             "finite": bool(torch.isfinite(track.mean).all())}
