@@ -110,17 +110,19 @@ class PipelineConfig:
     """tracked frames: Adam steps of the coarse energy on the kept candidates after the
     search (0: none; the first frame has ``coarse.refine_steps``). Random draws seldom land
     within a few degrees on every joint at once; the gradient takes them there. In the
-    silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps give candidate
-    recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 / 1.9 / 2.2 / 3.2× the
-    time; ``coarse.compiled`` makes the steps ~1.5× cheaper."""
-    track_refine_prior: bool = True
+    silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps of the energy
+    alone give candidate recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 /
+    1.9 / 2.2 / 3.2× the time. ``coarse.compiled`` makes the steps ~1.5× cheaper."""
+    track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the :class:`~torchhand.coarse.candidates.
-    SearchPrior`'s log prior), not the energy alone: where the silhouette barely tells a
-    joint (depth, a short distal link), the prediction does. In the silhouette experiment (16
-    seeds per user, 16 steps) candidate recall went 0.73 -> 0.80, the joint RMSE 6.2 -> 5.5°,
-    the median r13 error 2.1 / 2.3 -> 1.1 / 1.3 px; twice or four times the prior's weight did
-    worse (recall 0.79, 0.72)."""
+    SearchPrior`'s log prior) instead of the energy alone. Off by default: in the silhouette
+    experiment (100 seeds per user, 16 steps) it left candidate recall where it was (0.718
+    against 0.718) and improved the shape (median r13 error 2.27 / 1.48 -> 1.51 / 1.51 px, r13
+    within ±2σ 0.47 -> 0.58), but a track whose first frame was found wrong stayed there (12 of
+    200 sequences above 15° RMS, against 3): joint RMSE 6.43 -> 8.39°. A heavy-tailed prior (a
+    4 % outlier share beside the Gaussian) came between: recall 0.734, 6.84°, r13 1.71 / 1.62
+    px."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""

@@ -239,9 +239,10 @@ silhouettes:
   # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper).
   track_refine_steps: 16
   # the refinement descends the posterior the search scores its draws by (the energy's
-  # log-likelihood plus the search prior around the prediction), not the energy alone: where
-  # the silhouette barely tells a joint, the prediction does (recall 0.73 -> 0.80).
-  track_refine_prior: true
+  # log-likelihood plus the search prior around the prediction) instead of the energy alone:
+  # a better shape (r13 error 2.27 / 1.48 -> 1.51 / 1.51 px) but a track found wrong at the
+  # first frame stays wrong (joint RMSE 6.4 -> 8.4 deg), so off.
+  track_refine_prior: false
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true
