@@ -6,11 +6,12 @@
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
-frame) and ``candidate_recall`` per model and user. Where the model has an image symmetry
-(two_finger: its fingers swap under a reflection in depth and the silhouette stays the same,
-pixel for pixel), each sequence is scored against the labelling of its truth it tracked;
-``joint_rmse_deg_labelled`` is the RMSE against the labels as drawn. Targets (two_finger): joint RMSE <= 8°,
-median |r13 error| <= 3 px, candidate recall >= 0.95.
+frame) and ``candidate_recall`` (and ``candidate_recall_either_labelling``) per model and user.
+Where the model has an image symmetry (two_finger: its fingers swap under a reflection in depth
+and the silhouette stays the same, pixel for pixel), each sequence is scored against the
+labelling of its truth it tracked; ``joint_rmse_deg_labelled`` is the RMSE against the labels
+as drawn. Targets (two_finger): joint RMSE <= 8°, median |r13 error| <= 3 px, candidate recall
+>= 0.95.
 """
 
 from __future__ import annotations
@@ -27,6 +28,11 @@ from torchhand.synth import TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
            "candidate_recall": (">=", 0.95)}
+
+
+def _stage(name: str, value) -> str:
+    """A stage's seconds, or a count (``redetected``, ``recovered``: sequences)."""
+    return f"{name} {value:.1f} s" if isinstance(value, float) else f"{name} {value}"
 
 
 def main(argv=None) -> int:
@@ -76,11 +82,12 @@ def main(argv=None) -> int:
             print(f"{model:11s} {user:7s} " + ", ".join(marks)
                   + f", r13 coverage {m['r13_coverage_2sigma']:.2f}, joint RMSE as labelled "
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
-                  "of the sequences tracked in the mirror labelling)")
+                  "of the sequences tracked in the mirror labelling), candidate recall in "
+                  f"either labelling {m['candidate_recall_either_labelling']:.3g}")
         tm = res["timing"][model]
         print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
               f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "
-              f"frames/s; stages {', '.join(f'{k} {v:.1f} s' for k, v in tm['stages'].items())})")
+              f"frames/s; stages {', '.join(_stage(k, v) for k, v in tm['stages'].items())})")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(res, indent=2, default=str))

@@ -130,8 +130,10 @@ pipeline:
     min_angle_std_deg: 10.0
     # the search's std of each quaternion component is at least this.
     min_quat_std: 0.02
-    # gradient steps on the kept candidates (0: none).
-    refine_steps: 6
+    # the first frame's gradient steps on the kept candidates (0: none; tracked frames have
+    # track_refine_steps). Once per sequence: 32 instead of 6 took the first frame's candidate
+    # recall 0.15 -> 0.41 and the joint RMSE 6.43 -> 6.20 deg.
+    refine_steps: 32
     # refinement step sizes: px of wrist position, degrees of joint angle, quaternion units
     # (refine_lr_deg, refine_lr_quat).
     refine_lr_px: 1.0

@@ -53,8 +53,13 @@ class CoarseConfig:
     min_translation_std: float = 3.0
     min_angle_std_deg: float = 10.0
     min_quat_std: float = 0.02
-    refine_steps: int = 6
-    """gradient steps on the kept candidates (0: none)."""
+    refine_steps: int = 32
+    """the first frame's gradient steps on the kept candidates (0: none; tracked frames have
+    ``PipelineConfig.track_refine_steps``). Once per sequence, so cheap: in the silhouette
+    experiment (100 seeds per user) 32 instead of 6 took the first frame's candidate recall
+    from 0.15 to 0.41, the whole run's from 0.718 to 0.731 and its joint RMSE from 6.43 to
+    6.20°, in the same wall time within noise (647 against 646 s); more starts and rounds of
+    the first frame's search on top (8, 3) gave nothing more."""
     refine_lr_px: float = 1.0
     refine_lr_deg: float = 2.0
     refine_lr_quat: float = 0.01
