@@ -115,14 +115,14 @@ class PipelineConfig:
     1.9 / 2.2 / 3.2× the time. ``coarse.compiled`` makes the steps ~1.5× cheaper."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
-    its draws by (the energy's log-likelihood plus the :class:`~torchhand.coarse.candidates.
-    SearchPrior`'s log prior) instead of the energy alone. Off by default: in the silhouette
-    experiment (100 seeds per user, 16 steps) it left candidate recall where it was (0.718
-    against 0.718) and improved the shape (median r13 error 2.27 / 1.48 -> 1.51 / 1.51 px, r13
-    within ±2σ 0.47 -> 0.58), but a track whose first frame was found wrong stayed there (12 of
-    200 sequences above 15° RMS, against 3): joint RMSE 6.43 -> 8.39°. A heavy-tailed prior (a
-    4 % outlier share beside the Gaussian) came between: recall 0.734, 6.84°, r13 1.71 / 1.62
-    px."""
+    its draws by (the energy's log-likelihood plus the log prior of the
+    :class:`~torchhand.coarse.candidates.SearchPrior`) instead of the energy alone. Off by
+    default: in the silhouette experiment (100 seeds per user, 16 steps, 6 first-frame steps)
+    it left candidate recall where it was (0.718 against 0.718) and improved the shape
+    (median r13 error 2.27 / 1.48 -> 1.51 / 1.51 px, r13 within ±2σ 0.47 -> 0.58), but a
+    track whose first frame was found wrong stayed there (12 of 200 sequences above 15° RMS,
+    against 3): joint RMSE 6.43 -> 8.39°. A heavy-tailed prior (a 4 % outlier share beside
+    the Gaussian) came between: recall 0.734, 6.84°, r13 1.71 / 1.62 px."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
