@@ -89,12 +89,9 @@ def test_the_truth_scores_best_among_its_candidates(model, clip):
     assert (e_truth <= res.energy[:, 0] + 1e-6).all()
 
 
-def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
-    """The tracked frames' gradient refinement: every candidate ends with an energy no higher
-    than it started (a refinement that did not help is dropped), the set is ordered by energy,
-    a missing candidate (-inf) stays missing, and the joints come nearer the truth."""
-    from torchhand.coarse.search import CoarseResult
-
+def _perturbed_candidates(model, clip):
+    """A default tracker, frame 2's target, 4 candidates per sequence 10° (σ per joint) off
+    the truth, and their energies."""
     x, masks = clip
     L = model.layout
     tr = SilhouetteTracker(model, PipelineConfig())  # the default steps
@@ -106,6 +103,18 @@ def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
     c = project_to_constraints(model, c)
     with torch.no_grad():
         e = tr.matcher.energy(c, tgt)
+    return tr, tgt, c, e
+
+
+def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
+    """The tracked frames' gradient refinement: every candidate ends with an energy no higher
+    than it started (a refinement that did not help is dropped), the set is ordered by energy,
+    a missing candidate (-inf) stays missing, and the joints come nearer the truth."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, _ = clip
+    L = model.layout
+    tr, tgt, c, e = _perturbed_candidates(model, clip)
     score = torch.full_like(e, -3.0)  # a prior term the refinement must ignore
     score[0, 3] = -math.inf
     res = tr._refine_tracked(CoarseResult(c, score, e, torch.full((3,), 4)), tgt, None)
@@ -162,21 +171,13 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     takes them."""
     from torchhand.coarse.search import CoarseResult
 
-    x, masks = clip
+    x, _ = clip
     L = model.layout
-    tr = SilhouetteTracker(model, PipelineConfig())
-    tgt = tr.matcher.target(torch.from_numpy(masks[:, 2]), F64)
-    g = torch.Generator().manual_seed(8)
-    c = x[:, 2, None].repeat(1, 4, 1)
-    c[..., L.theta] += math.radians(10) * torch.randn(c[..., L.theta].shape, generator=g,
-                                                     dtype=F64)
-    c = project_to_constraints(model, c)
+    tr, tgt, c, e = _perturbed_candidates(model, clip)
     cov = torch.diag_embed(torch.full((3, model.n), math.radians(1) ** 2, dtype=F64))
     centre = x[:, 2].clone()
     centre[:, L.theta] += math.radians(6)
     prior = SearchPrior(model, centre, cov, spread=1.0)
-    with torch.no_grad():
-        e = tr.matcher.energy(c, tgt)
     res0 = CoarseResult(c, torch.zeros_like(e), e, torch.full((3,), 4))
     post = lambda r: -r.energy / tr.config.coarse.temperature + prior.log_prob(r.x)  # noqa
     with_prior = tr._refine_tracked(res0, tgt, prior)
