@@ -112,7 +112,8 @@ class PipelineConfig:
     within a few degrees on every joint at once; the gradient takes them there. In the
     silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps of the energy
     alone give candidate recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 /
-    1.9 / 2.2 / 3.2× the time. ``coarse.compiled`` makes the steps ~1.5× cheaper."""
+    1.9 / 2.2 / 3.2× the time. ``coarse.compiled`` makes the steps 1.5–2× cheaper (73 against
+    48 ms for 256 hands; 628 against 307 ms for 2,048 at 1 thread)."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the log prior of the
