@@ -24,7 +24,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .coarse.candidates import SearchPrior, initial_candidates, pose_index
+from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
+                                project_to_constraints)
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
@@ -124,6 +125,13 @@ class PipelineConfig:
     track whose first frame was found wrong stayed there (12 of 200 sequences above 15° RMS,
     against 3): joint RMSE 6.43 -> 8.39°. A heavy-tailed prior (a 4 % outlier share beside
     the Gaussian) came between: recall 0.734, 6.84°, r13 1.71 / 1.62 px."""
+    track_carry: bool = True
+    """tracked frames: the previous frame's kept candidates, moved as the most probable
+    hypothesis' prediction moved, join the prior-ordered draws: a candidate that followed the
+    hand last frame is usually a few degrees off now, where random draws seldom land. Alone
+    it fills the kept set with copies of one fit; with ``coarse.distinct_deg`` (silhouette
+    experiment, 100 seeds per user) candidate recall 0.726 / 0.736 -> 0.773 / 0.797 and
+    joint RMSE 6.12 / 6.28 -> 6.07 / 5.98° (50 seeds: 0.710 -> 0.717 alone, 0.733 with)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -138,6 +146,9 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
+        if not isinstance(self.track_carry, bool):
+            raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
+                             f"{self.track_carry!r}")
         if not isinstance(self.track_refine_prior, bool):
             raise ValueError(f"PipelineConfig.track_refine_prior: expected true or false, got "
                              f"{self.track_refine_prior!r}")
@@ -372,6 +383,17 @@ class SilhouetteTracker:
         return self.matcher.refine(start, target, log_prior_fn=lp,
                                    steps=self.config.track_refine_steps)
 
+    def _carry(self, carried: tuple[Tensor, Tensor], predicted: Tensor) -> Tensor:
+        """The last frame's kept candidates ``carried[0]`` (B, K, n), moved by the most
+        probable hypothesis' motion from its last estimate ``carried[1]`` (B, n) to its
+        prediction ``predicted`` (B, n), on the pose entries; joint velocities and shape as
+        predicted."""
+        x, ref = carried
+        idx = pose_index(self.model).to(x.device)
+        moved = predicted[:, None].expand_as(x).clone()
+        moved[..., idx] = x[..., idx] + (predicted - ref)[:, None, idx]
+        return project_to_constraints(self.model, moved)
+
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
@@ -456,6 +478,7 @@ class SilhouetteTracker:
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
         pending = workers.submit(masks[:, 0])
+        carried = None  # the last frame's kept candidates and its prediction's best
         for t in range(T):
             t0 = time.perf_counter()
             feats = pending.result()
@@ -475,6 +498,10 @@ class SilhouetteTracker:
                 prior = SearchPrior(self.model, pm, pc, spread=cfg.coarse.spread,
                                     min_std=self.matcher.min_std)
                 cand, lp = prior.draw(cfg.coarse.candidates, g)
+                if cfg.track_carry and carried is not None:
+                    moved = self._carry(carried, pm)
+                    cand = torch.cat([cand[:, :1], moved, cand[:, 1:]], 1)
+                    lp = torch.cat([lp[:, :1], prior.log_prob(moved), lp[:, 1:]], 1)
                 res = self.matcher.select(cand, lp, target)
                 if cfg.track_block_draws:
                     th = self.model.layout.theta
@@ -515,6 +542,7 @@ class SilhouetteTracker:
             bi = hs.best
             ar = torch.arange(B)
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
+            carried = (res.x, hs.mean[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             if keep_cov:

@@ -131,6 +131,10 @@ silhouettes:
     refine_lr_px: 1.0
     refine_lr_deg: 2.0
     refine_lr_quat: 0.01
+    # degrees: kept candidates differ by at least this on some joint angle (0: no such rule);
+    # a near copy of a better one gives its place to the next best. The silhouette energy is
+    # flat along some joints, so fits spread along that valley say more than copies of one.
+    distinct_deg: 5.0
     # rank candidates with the fused torch.compile kernel (~2.3x the eager rate at 64x64;
     # compiling costs seconds once per process and needs a C++ compiler; it falls back to
     # eager, with a warning, where compiling fails).
@@ -245,6 +249,9 @@ silhouettes:
   # a better shape (r13 error 2.27 / 1.48 -> 1.51 / 1.51 px) but a track found wrong at the
   # first frame stays wrong (joint RMSE 6.4 -> 8.4 deg), so off.
   track_refine_prior: false
+  # tracked frames: the previous frame's kept candidates, moved as the most probable
+  # hypothesis' prediction moved, join the search's draws (random draws seldom land as near).
+  track_carry: true
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true

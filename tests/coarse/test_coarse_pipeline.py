@@ -107,14 +107,18 @@ def _perturbed_candidates(model, clip):
 
 
 def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
-    """The tracked frames' gradient refinement: every candidate ends with an energy no higher
-    than it started (a refinement that did not help is dropped), the set is ordered by energy,
-    a missing candidate (-inf) stays missing, and the joints come nearer the truth."""
+    """The tracked frames' gradient refinement without the rule that kept candidates differ:
+    every candidate ends with an energy no higher than it started (a refinement that did not
+    help is dropped), the set is ordered by energy, a missing candidate (-inf) stays missing,
+    and the joints come nearer the truth."""
+    from dataclasses import replace
+
     from torchhand.coarse.search import CoarseResult
 
     x, _ = clip
     L = model.layout
     tr, tgt, c, e = _perturbed_candidates(model, clip)
+    tr.matcher.config = replace(tr.matcher.config, distinct_deg=0.0)
     score = torch.full_like(e, -3.0)  # a prior term the refinement must ignore
     score[0, 3] = -math.inf
     res = tr._refine_tracked(CoarseResult(c, score, e, torch.full((3,), 4)), tgt, None)
@@ -127,6 +131,35 @@ def test_tracked_refinement_moves_candidates_towards_the_truth(model, clip):
     err = lambda v: (v[..., L.theta] - x[:, 2, None, L.theta]).abs()  # noqa: E731
     assert float(err(res.x)[ok].mean()) < 0.8 * float(err(c)[ok].mean())
     assert tr.matcher.refine(res, tgt, steps=0) is res
+
+
+def test_refined_candidates_stay_distinct(model, clip):
+    """With the default rule (``distinct_deg``) the refinement keeps the best of the refined
+    candidates and their starts that differ by that much on some joint: no two kept ones are
+    nearer (the pool has enough distinct ones here), the best is no worse than the best
+    start, the set is ordered by score, and the best ones are nearer the truth on average
+    than the starts."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, _ = clip
+    L = model.layout
+    tr, tgt, c, e = _perturbed_candidates(model, clip)
+    radius = math.radians(tr.matcher.config.distinct_deg)
+    assert radius > 0
+    # two copies of every start: the rule must keep only one of each pair
+    c2, e2 = torch.cat([c, c], 1), torch.cat([e, e], 1)
+    score = -e2 / tr.matcher.config.temperature
+    res = tr.matcher.refine(CoarseResult(c2, score, e2, torch.full((3,), 8)), tgt, steps=16)
+    assert res.x.shape == c2.shape
+    th = res.x[..., L.theta]
+    gap = (th[:, :, None] - th[:, None]).abs().amax(-1)  # (B, K, K) max |Δθ|
+    # the 8 kept come from 4 starts (twice) and their 4 refinements: the best 4 are apart
+    first4 = gap[:, :4, :4][:, ~torch.eye(4, dtype=torch.bool)]
+    assert (first4 >= radius).all(), first4.min()
+    assert (res.energy[:, 0] <= e.amin(1) + 1e-9).all()
+    assert (res.log_score[:, :-1] >= res.log_score[:, 1:]).all()
+    err = lambda v: (v[..., L.theta] - x[:, 2, None, L.theta]).abs()  # noqa: E731
+    assert float(err(res.x[:, :4]).mean()) < float(err(c).mean())
 
 
 def test_search_prior_log_prob_is_the_draws_gaussian(model, clip):
@@ -252,6 +285,30 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
             PipelineConfig(track_refine_steps=bad)
     with pytest.raises(ValueError, match="PipelineConfig.track_refine_prior"):
         PipelineConfig(track_refine_prior=1)
+    with pytest.raises(ValueError, match="PipelineConfig.track_carry"):
+        PipelineConfig(track_carry="yes")
+
+
+def test_carried_candidates_move_with_the_prediction(model, clip):
+    """The last frame's kept candidates, carried into the next frame's search, move on the
+    pose entries as the most probable hypothesis moved from its estimate to its prediction,
+    take the prediction's joint velocities and shape, and stay inside the constraints."""
+    x, _ = clip
+    L = model.layout
+    tr = SilhouetteTracker(model, PipelineConfig())
+    kept = x[:, 1, None].repeat(1, 3, 1)
+    kept[:, 1, L.theta] += 0.05
+    kept[:, 2, L.t] += 2.0
+    est, pred = x[:, 1].clone(), x[:, 2].clone()
+    pred[:, L.shape] += 1.5  # the shape as the filter has it now
+    moved = tr._carry((kept, est), pred)
+    idx = pose_index(model)
+    want = pred[:, None].repeat(1, 3, 1)  # joint velocities and shape: the prediction's
+    want[..., idx] = kept[..., idx] + (pred - est)[:, None, idx]
+    want = project_to_constraints(model, want)
+    torch.testing.assert_close(moved, want)
+    torch.testing.assert_close(moved[:, 0, L.pose], pred[:, L.pose])  # the estimate itself
+    assert model.constraints.violation(moved.reshape(-1, model.n).numpy()).max() < 1e-6
 
 
 def test_blank_and_bad_masks(model):
@@ -370,7 +427,9 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     assert torch.equal(rep.mean.reshape(-1, n), rep_m)
     assert torch.equal(rep.cov.reshape(-1, n, n), rep_c)
     v_rep = model.constraints.violation(rep_m.double().numpy())
-    assert v.max() > 1e-2 and v_rep.max() < 1e-3  # the update's estimate is out, the report in
+    assert v_rep.max() < 1e-3  # the report is inside the constraints
+    if name == "five_finger":  # here the update's estimate leaves them (two_finger: seldom)
+        assert v.max() > 1e-2
 
 
 def test_a_lost_track_is_found_again_by_the_global_search(model):

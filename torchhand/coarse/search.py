@@ -5,8 +5,8 @@ coarse raster (``grid_scale`` of the image), as a log-likelihood ``-E / temperat
 candidate's log prior. The search runs in prior order and in stages: a sequence whose best
 energy is already below ``good_energy`` after a stage stops there (most tracked frames need
 only the first stage), the others go on with the next, less probable candidates. The ``keep``
-best become the coarse hypotheses; a few gradient steps of the differentiable energy refine
-them.
+best that differ from each other (``distinct_deg``) become the coarse hypotheses; a few
+gradient steps of the differentiable energy refine them.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
 from .candidates import pose_index, project_to_constraints
 
-__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "downsample_masks"]
+__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "downsample_masks"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,15 @@ class CoarseConfig:
     refine_lr_px: float = 1.0
     refine_lr_deg: float = 2.0
     refine_lr_quat: float = 0.01
+    distinct_deg: float = 5.0
+    """kept candidates differ by at least this on some joint angle (0: no such rule): a
+    candidate nearer than that to a better kept one gives its place to the next best, and a
+    refinement that would take it there is not kept. The energy of a silhouette is flat along
+    some joints (flexion seen in depth), so near-copies of one fit say less about where the
+    hand is than fits spread along the flat valley. In the silhouette experiment it is what
+    lets ``PipelineConfig.track_carry`` pay (50 seeds per user: recall 0.710 -> 0.717 alone,
+    0.733 with it; a kept candidate's nearest other 9.2° away, median, 4.2° with carrying
+    alone, 6.6° with both)."""
     compiled: bool = False
     """rank candidates with the fused ``torch.compile`` kernel of
     :mod:`torchhand.render.fast` (~2.3× the eager rate at 64²; compiling costs seconds once per
@@ -112,6 +121,39 @@ def downsample_masks(masks: Tensor, scale: float) -> Tensor:
     return (Fn.avg_pool2d(m[:, None], f)[:, 0] > 0.5).float()
 
 
+def _joint_distance(a: Tensor, b: Tensor, cols: Tensor) -> Tensor:
+    """max |Δθ| (rad, wrapped) over joint entries ``cols`` of (..., n) states."""
+    d = torch.remainder(a[..., cols] - b[..., cols] + math.pi, 2 * math.pi) - math.pi
+    return d.abs().amax(-1)
+
+
+def distinct_top(x: Tensor, score: Tensor, K: int, radius: float, cols: Tensor) -> Tensor:
+    """(B, K) indices of the K best of ``x`` (B, N, n) by ``score`` (B, N), greedily skipping
+    any within ``radius`` (max |Δθ| over ``cols``, rad) of one already picked; where fewer
+    than K valid ones are that far apart, the best of the skipped fill the rest. Best first
+    (ties by index), as ``topk``."""
+    B, N, _ = x.shape
+    K = min(K, N)
+    if radius <= 0:
+        return score.topk(K, dim=1).indices
+    ar = torch.arange(B, device=x.device)
+    rank = torch.empty_like(score, dtype=torch.long)  # 0: the best (ties by index)
+    rank.scatter_(1, score.argsort(dim=1, descending=True, stable=True),
+                  torch.arange(N, device=x.device).expand(B, N))
+    free = score.clone()  # -inf: picked, near a pick, or invalid
+    taken = torch.zeros(B, N, dtype=torch.bool, device=x.device)
+    picks = []
+    for _ in range(K):  # K picks, each over all B sequences and N candidates at once
+        exhausted = torch.isneginf(free).all(1)
+        i = torch.where(exhausted, rank.masked_fill(taken, N).argmin(1), free.argmax(1))
+        picks.append(i)
+        taken[ar, i] = True
+        near = _joint_distance(x, x[ar, i][:, None], cols) < radius  # (B, N)
+        free = free.masked_fill(near | taken, -math.inf)
+    idx = torch.stack(picks, 1)
+    return idx.gather(1, rank.gather(1, idx).argsort(dim=1))
+
+
 class CoarseMatcher:
     """Scores and keeps candidate poses of one model against coarse masks."""
 
@@ -124,6 +166,7 @@ class CoarseMatcher:
         std[2:6] = config.min_quat_std
         std[6:] = math.radians(config.min_angle_std_deg)
         self.min_std = std
+        self._joints = torch.arange(L.theta.start, L.theta.stop)
 
     def target(self, masks: Tensor, dtype=torch.float32) -> Target:
         """The coarse-grid target of (B, H, W) masks (once per frame)."""
@@ -167,7 +210,7 @@ class CoarseMatcher:
             cand_x = torch.cat([kept_x[todo], xs], 1)
             cand_s = torch.cat([kept_s[todo], score], 1)
             cand_e = torch.cat([kept_e[todo], e], 1)
-            top = cand_s.topk(min(K, cand_s.shape[1]), dim=1).indices
+            top = distinct_top(cand_x, cand_s, K, math.radians(c.distinct_deg), self._joints.to(dev))
             kept_x[todo] = cand_x.gather(1, top[..., None].expand(-1, -1, n))
             kept_s[todo] = cand_s.gather(1, top)
             kept_e[todo] = cand_e.gather(1, top)
@@ -178,7 +221,9 @@ class CoarseMatcher:
                steps: int | None = None) -> CoarseResult:
         """A few gradient steps of the energy on the kept candidates' pose (t, q, θ), in
         units where one step moves about ``refine_lr_*``; each candidate keeps its refinement
-        where that raised its score, and they are re-sorted.
+        where that raised its score, and they are re-sorted. With ``distinct_deg`` the K best
+        of the refined and their starts that differ by that much are kept instead (two
+        candidates that slid into one minimum leave room for a start elsewhere).
 
         Args:
             log_prior_fn: maps (B, K, n) states to (B, K) log prior (differentiable) or None.
@@ -220,13 +265,20 @@ class CoarseMatcher:
             e = self.energy(x, target)
             lp = log_prior_fn(x) if log_prior_fn is not None else 0.0
             s = torch.where(valid, -e / c.temperature + lp, -math.inf)
+            n = x.shape[-1]
+            if c.distinct_deg > 0:  # the best distinct of the refined and their starts
+                x, s, e = (torch.cat(v, 1) for v in ((x, res.x), (s, res.log_score),
+                                                      (e, res.energy)))
+                order = distinct_top(x, s, res.x.shape[1], math.radians(c.distinct_deg),
+                                     self._joints.to(x.device))
+                return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
+                                    s.gather(1, order), e.gather(1, order), res.evaluated)
             # keep a refinement only where it helped
             better = s > res.log_score
             x = torch.where(better[..., None], x, res.x)
             s = torch.where(better, s, res.log_score)
             e = torch.where(better, e, res.energy)
             order = s.argsort(1, descending=True)
-            n = x.shape[-1]
             return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
                                 s.gather(1, order), e.gather(1, order), res.evaluated)
 
