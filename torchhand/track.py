@@ -478,7 +478,7 @@ class SilhouetteTracker:
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
         pending = workers.submit(masks[:, 0])
-        carried = None  # the last frame's kept candidates and its prediction's best
+        carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
         for t in range(T):
             t0 = time.perf_counter()
             feats = pending.result()

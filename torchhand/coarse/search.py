@@ -210,7 +210,8 @@ class CoarseMatcher:
             cand_x = torch.cat([kept_x[todo], xs], 1)
             cand_s = torch.cat([kept_s[todo], score], 1)
             cand_e = torch.cat([kept_e[todo], e], 1)
-            top = distinct_top(cand_x, cand_s, K, math.radians(c.distinct_deg), self._joints.to(dev))
+            top = distinct_top(cand_x, cand_s, K, math.radians(c.distinct_deg),
+                               self._joints.to(dev))
             kept_x[todo] = cand_x.gather(1, top[..., None].expand(-1, -1, n))
             kept_s[todo] = cand_s.gather(1, top)
             kept_e[todo] = cand_e.gather(1, top)
