@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as Fn
 from torch import Tensor
 
-from ..core import check_config_numbers
+from ..core import check_config_numbers, wrap_angle
 from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
 from .candidates import pose_index, project_to_constraints
@@ -123,8 +123,7 @@ def downsample_masks(masks: Tensor, scale: float) -> Tensor:
 
 def _joint_distance(a: Tensor, b: Tensor, cols: Tensor) -> Tensor:
     """max |Δθ| (rad, wrapped) over joint entries ``cols`` of (..., n) states."""
-    d = torch.remainder(a[..., cols] - b[..., cols] + math.pi, 2 * math.pi) - math.pi
-    return d.abs().amax(-1)
+    return wrap_angle(a[..., cols] - b[..., cols]).abs().amax(-1)
 
 
 def distinct_top(x: Tensor, score: Tensor, K: int, radius: float, cols: Tensor) -> Tensor:

@@ -35,8 +35,8 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import torch
-from torch import Tensor
 
+from ..core import wrap_angle
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
 from ..synth import (Motion, TaperedHand, pick_occlusions, render_masks,
@@ -80,10 +80,6 @@ class SilhouetteExperiment:
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
 
-def _wrap(a: Tensor) -> Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
-
-
 def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     """Metrics of B sequences; truth x (B, T, n). Where the model has an image symmetry (two
     labellings of the fingers give one silhouette, :mod:`torchhand.model.symmetry`), each
@@ -92,23 +88,23 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     L = model.layout
     first = min(19, x.shape[1] - 1)
     sym = mirror_symmetry(model)
-    err = _wrap(track.mean[..., L.theta] - x[..., L.theta])
+    err = wrap_angle(track.mean[..., L.theta] - x[..., L.theta])
     sse = err[:, first:].pow(2).mean((1, 2))  # (B,)
     mirrored = torch.zeros_like(sse, dtype=torch.bool)
     labelled_rmse = float(torch.rad2deg(sse.mean().sqrt()))
     x_other = x  # the other labelling of each sequence's truth (itself without a symmetry)
     if sym is not None:
         xm = sym.apply(x)
-        err_m = _wrap(track.mean[..., L.theta] - xm[..., L.theta])
+        err_m = wrap_angle(track.mean[..., L.theta] - xm[..., L.theta])
         mirrored = err_m[:, first:].pow(2).mean((1, 2)) < sse
         x_other = torch.where(mirrored[:, None, None], x, xm)
         x = torch.where(mirrored[:, None, None], xm, x)
         err = torch.where(mirrored[:, None, None], err_m, err)
     i13 = L.index("r13")
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
-    cand = _wrap(track.candidates[..., L.theta] - x[:, :, None, L.theta])
+    cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
-    cand_o = _wrap(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
+    cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
     within_either = torch.minimum(cand.abs().amax(-1), cand_o.abs().amax(-1)).amin(-1) \
         <= math.radians(recall_deg)
     return {"joint_rmse_deg": float(torch.rad2deg(err[:, first:].pow(2).mean().sqrt())),
