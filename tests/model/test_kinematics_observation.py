@@ -337,3 +337,28 @@ def test_residual_wraps_angle_rows_only():
     yh = torch.zeros(1, obs.m, dtype=F64)
     y[0, ang], yh[0, ang] = math.pi - 0.1, -math.pi + 0.1
     assert_close(obs.residual(y, yh)[0, ang], torch.full((8,), -0.2, dtype=F64), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["two_finger", "five_finger"])
+def test_anchored_positions_equal_pytorch_kinematics(name):
+    """``Kinematics.points`` composes only the revolute frames; it equals pk's general FK of
+    every frame (4×4 products, its analytic backward) in value and gradient, for angles
+    anywhere (not only inside the limits) and any lengths."""
+    m = model(name)
+    kin = m.kinematics
+    g = torch.Generator().manual_seed(11)
+    x = 3 * torch.randn(40, m.n, generator=g, dtype=F64)
+    x[:, m.layout.shape] = m.rough_shape() * (0.5 + torch.rand(40, m.layout.shape.stop
+                                                               - m.layout.shape.start,
+                                                               generator=g, dtype=F64))
+    chain, frames, M = kin._tables(x)[:3]
+    xr = x.clone().requires_grad_()
+    ref = chain.forward_kinematics_tensor(xr @ M.T)[frames, :, :3, 3].transpose(0, 1)
+    xa = x.clone().requires_grad_()
+    got = kin.points(xa)
+    assert got.shape == (40, kin.n_points, 3)
+    assert_close(got, ref, rtol=0, atol=1e-11)
+    w = torch.randn(ref.shape, generator=g, dtype=F64)
+    (ref * w).sum().backward()
+    (got * w).sum().backward()
+    assert_close(xa.grad, xr.grad, rtol=1e-10, atol=1e-10)

@@ -60,6 +60,96 @@ def _rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+class _AnchoredChain:
+    """Positions of chosen frames of a pk chain, computed through its revolute joints alone.
+
+    Between two revolute joints a frame's pose relative to the nearer one (its *anchor*) is a
+    constant rotation and a translation affine in the prismatic DOFs (here: link lengths and
+    palm dimensions). So only the revolute frames are composed, level by level, and every
+    point is ``p_A + R_A (c + G q)``, with ``q`` the DOF vector. For the hand that is 8 (20)
+    rotations of depth 4 instead of 37 (72) general 4×4 products: the same positions, several
+    times faster, differentiable by autograd.
+
+    Args:
+        chain: the pk chain, with exact offsets and axes (see ``Kinematics._tables``).
+        frames: (P,) frame indices whose positions are wanted.
+    """
+
+    def __init__(self, chain, frames: Tensor):
+        so = chain._static_offsets.detach().cpu().double().numpy()
+        axes = chain.axes.detach().cpu().double().numpy()
+        parent = chain._direct_parent_idx.tolist()
+        kind = chain.joint_type_indices.tolist()  # 0 fixed, 1 revolute, 2 prismatic
+        dof = chain.joint_indices.tolist()
+        J = axes.shape[0]
+        # per frame: anchor node, rotation from the anchor Ra (3, 3), offset c (3,), G (3, J)
+        anchor, Ra, c, G = [], [], [], []
+        nodes = []  # revolute frames: (parent node, Rc, c, G, axis, dof, depth)
+        for f in range(len(parent)):
+            Sr, St = so[f, :3, :3], so[f, :3, 3]
+            if parent[f] < 0:
+                base = (-1, np.eye(3), np.zeros(3), np.zeros((3, J)))
+            else:
+                p = parent[f]
+                base = (anchor[p], Ra[p], c[p], G[p])
+            a, R0, c0, G0 = base
+            if kind[f] == 1:  # a new anchor: R = R_parent Rc Rot(axis, θ)
+                depth = 0 if a < 0 else nodes[a][6] + 1
+                nodes.append((a, R0 @ Sr, c0 + R0 @ St, G0.copy(), axes[dof[f]], dof[f], depth))
+                anchor.append(len(nodes) - 1)
+                Ra.append(np.eye(3)), c.append(np.zeros(3)), G.append(np.zeros((3, J)))
+                continue
+            Gf = G0.copy()
+            if kind[f] == 2:
+                Gf[:, dof[f]] += R0 @ Sr @ axes[dof[f]]
+            anchor.append(a), Ra.append(R0 @ Sr), c.append(c0 + R0 @ St), G.append(Gf)
+        kw = dict(dtype=chain.axes.dtype, device=chain.axes.device)
+        t = lambda v: torch.tensor(np.asarray(v), **kw)  # noqa: E731
+        fr = frames.tolist()
+        # slots: 0 the root, then the nodes level by level; a node's parent is one level up
+        order = sorted(range(len(nodes)), key=lambda i: (nodes[i][6], i))
+        slot = {-1: 0, **{i: k + 1 for k, i in enumerate(order)}}
+        self.levels = []  # per depth: (parent's index in the level above, Rc, c, G, axis, dof)
+        for d in range(max((n[6] for n in nodes), default=-1) + 1):
+            ids = [i for i in order if nodes[i][6] == d]
+            above = [i for i in order if nodes[i][6] == d - 1]
+            par = [above.index(nodes[i][0]) if d else 0 for i in ids]
+            self.levels.append((torch.tensor(par, device=kw["device"]),
+                                t([nodes[i][1] for i in ids]), t([nodes[i][2] for i in ids]),
+                                t([nodes[i][3] for i in ids]), _skew(t([nodes[i][4] for i in ids])),
+                                torch.tensor([nodes[i][5] for i in ids], device=kw["device"])))
+        self.point_slot = torch.tensor([slot[anchor[f]] for f in fr], device=kw["device"])
+        self.point_c = t([c[f] for f in fr])  # (P, 3) in the anchor's frame
+        self.point_G = t([G[f] for f in fr])  # (P, 3, J)
+
+    def positions(self, q: Tensor) -> Tensor:
+        """(B, J) DOF values -> (B, P, 3) positions of the chosen frames."""
+        B = q.shape[0]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device)
+        Rs, ps = [eye.expand(B, 1, 3, 3)], [q.new_zeros(B, 1, 3)]
+        for d, (par, Rc, c, G, Kx, dof) in enumerate(self.levels):
+            off = c + torch.einsum("kij,bj->bki", G, q)  # (B, k, 3) in the parent's frame
+            th = q[:, dof][..., None, None]  # (B, k, 1, 1)
+            rot = eye + torch.sin(th) * Kx + (1 - torch.cos(th)) * (Kx @ Kx)  # Rodrigues
+            if d == 0:  # the parent is the root
+                R, p = Rc @ rot, off
+            else:
+                Rp, pp = Rs[-1][:, par], ps[-1][:, par]
+                R, p = Rp @ Rc @ rot, pp + (Rp @ off[..., None])[..., 0]
+            Rs.append(R), ps.append(p)
+        R_all, p_all = torch.cat(Rs, 1)[:, self.point_slot], torch.cat(ps, 1)[:, self.point_slot]
+        off = self.point_c + torch.einsum("pij,bj->bpi", self.point_G, q)  # (B, P, 3)
+        return p_all + (R_all @ off[..., None])[..., 0]
+
+
+def _skew(v: Tensor) -> Tensor:
+    """(k, 3) -> (k, 3, 3) cross-product matrices."""
+    z = torch.zeros_like(v[:, 0])
+    return torch.stack([torch.stack([z, -v[:, 2], v[:, 1]], -1),
+                        torch.stack([v[:, 2], z, -v[:, 0]], -1),
+                        torch.stack([-v[:, 1], v[:, 0], z], -1)], -2)
+
+
 class Kinematics:
     """Positions of the model's points, ``(B, P, 3)``, and their Jacobians w.r.t. the state.
 
@@ -174,7 +264,7 @@ class Kinematics:
                                 device=like.device)
             M = torch.tensor(self._M, dtype=like.dtype, device=like.device)
             mask = chain._dof_ancestor_mask[:, fidx]  # (J, P) 1 where DOF j moves point p
-            self._cache[key] = (chain, fidx, M, mask)
+            self._cache[key] = (chain, fidx, M, mask, _AnchoredChain(chain, fidx))
         return self._cache[key]
 
     def _pairs(self, chain, mask: Tensor, M: Tensor):
@@ -197,9 +287,8 @@ class Kinematics:
         Returns:
             (B, P, 3), differentiable w.r.t. ``x`` (angles and shape).
         """
-        chain, fidx, M, _ = self._tables(x)
-        T = chain.forward_kinematics_tensor(x @ M.T)  # (L, B, 4, 4)
-        return T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
+        M, fast = self._tables(x)[2::2]
+        return fast.positions(x @ M.T)
 
     def points_and_joint_axes(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Positions of all points and the palm-frame axis of every joint angle, one FK call.
@@ -212,7 +301,7 @@ class Kinematics:
             ``theta`` entry ``k``; ``axis`` is a unit vector. Not differentiable (geometry for
             decisions, like the ambiguity test).
         """
-        chain, fidx, M, _ = self._tables(x)
+        chain, fidx, M = self._tables(x)[:3]
         key = ("theta_dofs", x.device)
         if key not in self._cache:
             col = M.abs().argmax(1)  # (Jdof,) state entry of each DOF
@@ -237,7 +326,7 @@ class Kinematics:
             ``(p (B, P, 3), dp_dx (B, P, 3, n))``. For a revolute DOF j with world axis z_j at
             o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
         """
-        chain, fidx, M, mask = self._tables(x)
+        chain, fidx, M, mask = self._tables(x)[:4]
         pp, jj, col, scale, rev = self._pairs(chain, mask, M)
         T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)  # (L, B, 4, 4)
         p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
