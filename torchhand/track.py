@@ -28,8 +28,8 @@ from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
                                 project_to_constraints)
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.proposals import FingerProposals
-from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
-                            subset_target)
+from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search, merge,
+                            palm_turns, subset_target)
 from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
@@ -80,6 +80,12 @@ class PipelineConfig:
     which they are not: 3 px gives more honest shape intervals (r13 within ±2σ 0.48 / 0.57 ->
     0.81 / 0.68 in the silhouette experiment) at a worse joint RMSE (7.3 / 7.7° -> 8.9 /
     8.1°)."""
+    contour_cov_factor: float = 1.0
+    """the outline samples' variance the posterior covariance assumes, as a multiple of the
+    ``contour_std`` variance that sets the gain (>= 1; 1: the same). Neighbouring samples' errors
+    are correlated, so the data hold less than the gain's independent samples claim: with a
+    factor the mean is pulled as before and its covariance is that gain's true one for the
+    noisier data (Joseph form)."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
@@ -132,6 +138,16 @@ class PipelineConfig:
     it fills the kept set with copies of one fit; with ``coarse.distinct_deg`` (silhouette
     experiment, 100 seeds per user) candidate recall 0.726 / 0.736 -> 0.773 / 0.797 and
     joint RMSE 6.12 / 6.28 -> 6.07 / 5.98° (50 seeds: 0.710 -> 0.717 alone, 0.733 with)."""
+    track_palm_turns: int = 16
+    """tracked frames: palm poses drawn around the best coarse candidate, each with its fingers
+    re-fitted to the protrusions (:func:`~torchhand.coarse.search.palm_turns`), refined with the
+    kept candidates; the best ``coarse.keep`` distinct of all stay (0: none). Where no kept
+    candidate is near the hand, its palm is usually turned ~12° and the joints bent to make up
+    for it (4.9° where one is near); the gradient does not leave that minimum, and neither
+    does redrawing the palm or the fingers alone."""
+    track_turn_shift_px: float = 2.0
+    track_turn_quat_rel: float = 0.08
+    """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -146,6 +162,19 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
+        f = self.contour_cov_factor
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
+            raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
+                             f"got {f!r}")
+        turns = self.track_palm_turns
+        if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
+            raise ValueError(f"PipelineConfig.track_palm_turns: expected an int >= 0, got "
+                             f"{turns!r}")
+        for name in ("track_turn_shift_px", "track_turn_quat_rel"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
+                                 f"{v!r}")
         if not isinstance(self.track_carry, bool):
             raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
                              f"{self.track_carry!r}")
@@ -381,7 +410,20 @@ class SilhouetteTracker:
         start = CoarseResult(res.x, torch.where(torch.isfinite(res.log_score), score, -math.inf),
                              res.energy, res.evaluated)
         return self.matcher.refine(start, target, log_prior_fn=lp,
-                                   steps=self.config.track_refine_steps)
+                                   steps=self.config.track_refine_steps,
+                                   keep=self.config.coarse.keep)
+
+    def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator
+                    ) -> CoarseResult:
+        """``track_palm_turns`` turns of the hand around ``centre`` (B, n), fingers re-fitted."""
+        cfg = self.config
+        q = centre[:, self.model.layout.q]
+        pose_std = torch.cat([torch.full((len(q), 2), cfg.track_turn_shift_px, dtype=q.dtype),
+                              q.norm(dim=-1, keepdim=True).expand(-1, 4)
+                              * cfg.track_turn_quat_rel], -1)
+        propose = (lambda x: self._propose(x, feats)) if self.proposals is not None else None
+        return palm_turns(self.matcher, centre, target, cfg.track_palm_turns, g, pose_std,
+                          propose)
 
     def _carry(self, carried: tuple[Tensor, Tensor], predicted: Tensor) -> Tensor:
         """The last frame's kept candidates ``carried[0]`` (B, K, n), moved by the most
@@ -421,7 +463,9 @@ class SilhouetteTracker:
             y_hat = d + (Hm @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
                                             Hm, var, rows,
-                                            need_cov=it == cfg.contour_iterations - 1)
+                                            need_cov=it == cfg.contour_iterations - 1,
+                                            cov_R=var * cfg.contour_cov_factor
+                                            if cfg.contour_cov_factor != 1 else None)
             x_lin = self.filter.ekf.retract(prior_mean, x_lin)
         ll = info.log_likelihood.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
@@ -518,7 +562,9 @@ class SilhouetteTracker:
                     # result does not depend on the others in its batch
                     g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
                     hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs, wait)
-                if cfg.track_refine_steps:
+                if cfg.track_palm_turns:
+                    res = merge(res, self._palm_turns(res.x[:, 0], feats, target, g))
+                if cfg.track_refine_steps or cfg.track_palm_turns:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
             t2 = time.perf_counter()

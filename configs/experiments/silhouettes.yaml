@@ -224,6 +224,10 @@ pipeline:
   # px: the silhouette boundary as an observation (model outline samples against the mask's
   # signed distance); 0 switches it off.
   contour_std: 1.5
+  # the outline samples' variance the covariance assumes, as a multiple of contour_std's (>= 1):
+  # neighbouring samples' errors are correlated, so the data hold less than the gain's
+  # independent samples claim; the mean is pulled as before.
+  contour_cov_factor: 1.0
   # px: outline samples farther than this from the boundary are not used (a part the mask does
   # not show: occluded, or another model's hand).
   contour_saturation: 15.0
@@ -260,6 +264,14 @@ pipeline:
   # tracked frames: the previous frame's kept candidates, moved as the most probable
   # hypothesis' prediction moved, join the search's draws (random draws seldom land as near).
   track_carry: true
+  # tracked frames: palm poses drawn around the best coarse candidate, each with its fingers
+  # re-fitted to the protrusions, refined with the kept candidates; the best distinct stay
+  # (0: none). A palm turned a little is made up for by bent joints, a minimum the gradient
+  # does not leave.
+  track_palm_turns: 16
+  # std of the turns' palm draws: px, and relative to |q| (0.08: ~9 degrees of turn).
+  track_turn_shift_px: 2.0
+  track_turn_quat_rel: 0.08
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true

@@ -256,7 +256,7 @@ def _small_config() -> PipelineConfig:
     return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
                                               refine_steps=1), init_block_draws=8,
                           init_starts=2, track_block_draws=6,
-                          track_refine_steps=4)
+                          track_refine_steps=4, track_palm_turns=4)
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
@@ -287,6 +287,12 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
         PipelineConfig(track_refine_prior=1)
     with pytest.raises(ValueError, match="PipelineConfig.track_carry"):
         PipelineConfig(track_carry="yes")
+    for bad in (-1, 1.5, False):
+        with pytest.raises(ValueError, match="PipelineConfig.track_palm_turns"):
+            PipelineConfig(track_palm_turns=bad)
+    for bad in (-0.1, math.inf, "2"):
+        with pytest.raises(ValueError, match="PipelineConfig.track_turn_quat_rel"):
+            PipelineConfig(track_turn_quat_rel=bad)
 
 
 def test_carried_candidates_move_with_the_prediction(model, clip):

@@ -482,3 +482,41 @@ def test_predict_errors_name_the_argument():
         predict(mean, cov, lambda x: x[:, :2], Q)
     with pytest.raises(ValueError, match=r"^cov:"):
         predict(mean, -cov, torch.eye(3, dtype=F64), Q)
+
+
+def test_a_gain_for_less_noise_than_the_data_has_gets_its_true_covariance():
+    """``cov_R``: the gain is computed for R, the data have noise R_t; the posterior
+    covariance is then that gain's error covariance (I-KH)P(I-KH)ᵀ + K R_t Kᵀ (numpy), which a
+    Monte-Carlo of prior error and data noise confirms; the mean does not change, unobserved
+    rows are ignored, and R_t = R gives the usual posterior."""
+    from torchhand.filter.ekf import _update_impl
+
+    rng = np.random.default_rng(7)
+    B, n, m = 3, 4, 6
+    P = np.stack([_spd(rng, n) for _ in range(B)])
+    H = rng.normal(size=(B, m, n))
+    r = rng.uniform(0.2, 1.0, size=(B, m))
+    rt = r * rng.uniform(1.0, 5.0, size=(B, m))
+    mask = np.ones((B, m), bool)
+    mask[1, 2] = False
+    mean, y, yh = rng.normal(size=(B, n)), rng.normal(size=(B, m)), rng.normal(size=(B, m))
+    t = lambda v: torch.as_tensor(v, dtype=F64)  # noqa: E731
+    args = (t(mean), t(P), t(y), t(yh), t(H), t(r), torch.as_tensor(mask))
+    x0, P0, _ = _update_impl(*args)
+    x1, P1, _ = _update_impl(*args, cov_R=t(rt))
+    assert_close(x1, x0, rtol=0, atol=1e-12)
+    for b in range(B):
+        o = mask[b]
+        Hb, R, Rt = H[b][o], np.diag(r[b][o]), np.diag(rt[b][o])
+        K = P[b] @ Hb.T @ np.linalg.inv(Hb @ P[b] @ Hb.T + R)
+        IKH = np.eye(n) - K @ Hb
+        ref = IKH @ P[b] @ IKH.T + K @ Rt @ K.T
+        assert_close(P1[b], t(ref), rtol=1e-10, atol=1e-12)
+        assert_close(P0[b], t(P[b] - K @ Hb @ P[b]), rtol=1e-10, atol=1e-12)
+        # Monte-Carlo: the error after the update, prior error e and data noise v
+        e = rng.multivariate_normal(np.zeros(n), P[b], size=200_000)
+        v = rng.normal(size=(200_000, o.sum())) * np.sqrt(rt[b][o])
+        err = e @ IKH.T - v @ K.T
+        assert np.abs(np.cov(err.T) - ref).max() < 0.03 * np.abs(ref).max()
+    same = _update_impl(*args, cov_R=t(r))[1]
+    assert_close(same, P0, rtol=1e-12, atol=1e-12)

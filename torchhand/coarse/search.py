@@ -218,7 +218,7 @@ class CoarseMatcher:
         return CoarseResult(kept_x, kept_s, kept_e, evaluated)
 
     def refine(self, res: CoarseResult, target: Target, log_prior_fn=None,
-               steps: int | None = None) -> CoarseResult:
+               steps: int | None = None, keep: int | None = None) -> CoarseResult:
         """A few gradient steps of the energy on the kept candidates' pose (t, q, θ), in
         units where one step moves about ``refine_lr_*``; each candidate keeps its refinement
         where that raised its score, and they are re-sorted. With ``distinct_deg`` the K best
@@ -230,11 +230,23 @@ class CoarseMatcher:
             steps: Adam steps (None: ``config.refine_steps``). Adam moves each coordinate
                 about one unit per step whatever the slope, so a candidate ``k`` units off
                 needs at least ``k`` steps.
+            keep: candidates returned, the best (None: as many as ``res`` has).
+
+        Returns:
+            (B, keep) candidates, best first.
         """
         c = self.config
         steps = c.refine_steps if steps is None else steps
+        K = res.x.shape[1] if keep is None else min(keep, res.x.shape[1])
         if steps == 0:
-            return res
+            if K == res.x.shape[1]:
+                return res
+            order = distinct_top(res.x, res.log_score, K, math.radians(c.distinct_deg),
+                                 self._joints.to(res.x.device))
+            n = res.x.shape[-1]
+            return CoarseResult(res.x.gather(1, order[..., None].expand(-1, -1, n)),
+                                res.log_score.gather(1, order), res.energy.gather(1, order),
+                                res.evaluated)
         idx = pose_index(self.model).to(res.x.device)
         unit = torch.empty(idx.numel(), dtype=res.x.dtype, device=res.x.device)
         unit[:2], unit[2:6] = c.refine_lr_px, c.refine_lr_quat
@@ -269,7 +281,7 @@ class CoarseMatcher:
             if c.distinct_deg > 0:  # the best distinct of the refined and their starts
                 x, s, e = (torch.cat(v, 1) for v in ((x, res.x), (s, res.log_score),
                                                       (e, res.energy)))
-                order = distinct_top(x, s, res.x.shape[1], math.radians(c.distinct_deg),
+                order = distinct_top(x, s, K, math.radians(c.distinct_deg),
                                      self._joints.to(x.device))
                 return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
                                     s.gather(1, order), e.gather(1, order), res.evaluated)
@@ -278,9 +290,15 @@ class CoarseMatcher:
             x = torch.where(better[..., None], x, res.x)
             s = torch.where(better, s, res.log_score)
             e = torch.where(better, e, res.energy)
-            order = s.argsort(1, descending=True)
+            order = s.argsort(1, descending=True)[:, :K]
             return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
                                 s.gather(1, order), e.gather(1, order), res.evaluated)
+
+
+def merge(a: CoarseResult, b: CoarseResult) -> CoarseResult:
+    """The candidates of both results (unsorted: a's, then b's)."""
+    return CoarseResult(torch.cat([a.x, b.x], 1), torch.cat([a.log_score, b.log_score], 1),
+                        torch.cat([a.energy, b.energy], 1), a.evaluated + b.evaluated)
 
 
 def finger_blocks(model: HandModel) -> list[Tensor]:
@@ -303,6 +321,7 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
 
     Args:
         start: (B, S, n) starting poses (e.g. the best of a first, global search).
+        draws: random draws per block and start (0: only the ``proposals``).
         std: (B, J) per-joint std (rad) to draw around the current pose (prior order), or
             None to draw uniformly inside the limits.
         pose_std: (B, 6) std of the palm's (t, q) draws around the current pose, a block of
@@ -340,7 +359,7 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
         e_best = torch.where(better, e_min, e_best)
 
     for _ in range(rounds):
-        if pose_std is not None:
+        if pose_std is not None and draws:
             z = normal_draws(draws, 6, generator, torch.float64).to(start)
             cand = x[:, :, None].expand(B, S, draws, n).clone()
             cand[..., palm_cols] = x[:, :, None, palm_cols] + z * pose_std[:, None, None]
@@ -348,27 +367,64 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
         for f, cols in enumerate(finger_blocks(model)):
             cols = cols.to(start.device)
             j = cols - th0
-            z = normal_draws(draws, len(cols), generator, torch.float64).to(start)
-            cand = x[:, :, None].expand(B, S, draws, n).clone()
-            u = 0.5 * (1 + torch.erf(z / math.sqrt(2)))
-            uniform = lo[j] + (hi[j] - lo[j]) * u  # (D, nj) uniform in the limits
-            if std is None:
-                cand[..., cols] = uniform
-            else:  # the first half near the current pose, the rest anywhere (a jump)
-                local = x[:, :, None, cols] + z * std[:, None, None, j]
-                far = torch.arange(draws, device=start.device) >= (draws + 1) // 2
-                cand[..., cols] = torch.where(far[:, None], uniform, local)
+            cand = x.new_zeros(B, S, 0, n)
+            if draws:
+                z = normal_draws(draws, len(cols), generator, torch.float64).to(start)
+                cand = x[:, :, None].expand(B, S, draws, n).clone()
+                u = 0.5 * (1 + torch.erf(z / math.sqrt(2)))
+                uniform = lo[j] + (hi[j] - lo[j]) * u  # (D, nj) uniform in the limits
+                if std is None:
+                    cand[..., cols] = uniform
+                else:  # the first half near the current pose, the rest anywhere (a jump)
+                    local = x[:, :, None, cols] + z * std[:, None, None, j]
+                    far = torch.arange(draws, device=start.device) >= (draws + 1) // 2
+                    cand[..., cols] = torch.where(far[:, None], uniform, local)
             if proposals is not None:
                 th, ok = proposals[0][:, :, f], proposals[1][:, :, f]  # (B, S, M, J_f)
                 extra = x[:, :, None].expand(B, S, th.shape[2], n).clone()
                 extra[..., cols] = torch.where(ok[..., None], th.to(x), extra[..., cols])
                 cand = torch.cat([cand, extra], 2)
-            keep_best(project_to_constraints(model, cand))
+            if cand.shape[2]:
+                keep_best(project_to_constraints(model, cand))
     score = -e_best / matcher.config.temperature
     order = score.argsort(1, descending=True)
     return CoarseResult(x.gather(1, order[..., None].expand(B, S, n)), score.gather(1, order),
                         e_best.gather(1, order),
                         torch.full((B,), evaluated[0], dtype=torch.long, device=start.device))
+
+
+def palm_turns(matcher: CoarseMatcher, centre: Tensor, target: Target, draws: int,
+               generator: torch.Generator, pose_std: Tensor, propose) -> CoarseResult:
+    """Turns of the whole hand: ``draws`` palm poses (t, q) around ``centre``, each with its
+    fingers re-fitted to the image's protrusions (every finger tries every proposal for it and
+    keeps the one of lowest energy, one finger after the other).
+
+    A palm a little off in orientation is made up for by the joints, in a minimum that moving
+    either alone does not leave: turning the palm needs the fingers re-bent at once.
+
+    Args:
+        centre: (B, n) the pose to turn (e.g. the best coarse candidate).
+        draws: palm poses per sequence, in prior order of normal draws scaled by ``pose_std``.
+        pose_std: (B, 6) std of the draws of (t, q).
+        propose: maps (B, D, n) starts to finger proposals ``(theta, valid)`` as
+            :meth:`~torchhand.coarse.proposals.FingerProposals.propose` (or None: the turns
+            keep their fingers).
+
+    Returns:
+        The ``draws`` turned poses, lowest energy first (``log_score`` is ``-E / temperature``).
+    """
+    from .candidates import normal_draws
+
+    model = matcher.model
+    L = model.layout
+    B, n = centre.shape
+    z = normal_draws(draws + 1, 6, generator, torch.float64)[1:].to(centre)  # (D, 6), no 0
+    start = centre[:, None].expand(B, draws, n).clone()
+    palm = torch.arange(L.t.start, L.q.stop, device=centre.device)
+    start[..., palm] = centre[:, None, palm] + z * pose_std[:, None]
+    start = project_to_constraints(model, start)
+    return block_search(matcher, start, target, 0, generator, rounds=1,
+                        proposals=propose(start) if propose is not None else None)
 
 
 def subset_target(target: Target, rows: Tensor) -> Target:

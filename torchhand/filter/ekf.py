@@ -145,12 +145,14 @@ def update(mean: Tensor, cov: Tensor, y: Tensor, h: BatchedFn, R: Tensor,
 
 
 def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor, R: Tensor,
-                 mask: Tensor | None, residual=None, need_cov: bool = True
-                 ) -> tuple[Tensor, Tensor | None, UpdateInfo]:
+                 mask: Tensor | None, residual=None, need_cov: bool = True,
+                 cov_R: Tensor | None = None) -> tuple[Tensor, Tensor | None, UpdateInfo]:
     """Trusting twin of :func:`update`: ``H`` (B, m, n) given; ``R`` (B, m, m), or (B, m) for a
     diagonal R (then ``K R Kᵀ`` is ``(K r) Kᵀ`` and S's masking is elementwise).
     ``need_cov=False`` skips the posterior covariance (None), e.g. for the inner iterations of an
-    iterated EKF, whose covariances are never used."""
+    iterated EKF, whose covariances are never used. ``cov_R`` (shaped as ``R``): the noise the
+    data really has where the gain was computed for ``R``; the Joseph form then gives that
+    gain's true posterior covariance (None: ``R``)."""
     B, n = mean.shape
     m = y.shape[-1]
     obs = torch.isfinite(y) & torch.isfinite(y_hat) & torch.isfinite(H).all(-1)  # (B, m)
@@ -184,6 +186,8 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     P = None
     if need_cov:
         IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
+        if cov_R is not None:  # unobserved rows have zero gain: any finite value will do
+            R = torch.where(obs, cov_R, 1.0) if diag else torch.where(both, cov_R, 0.0)
         KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
         P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
     z = (Li @ r.unsqueeze(-1)).squeeze(-1)  # (B, m)  whitened innovation, |z|² = rᵀ S⁻¹ r
