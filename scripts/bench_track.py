@@ -11,8 +11,10 @@ belief at the first frame (the first-frame search is a one-off and timed apart),
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the default
 pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
 ``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
-refinement's gradient steps), ``track_fps_no_refine_B1``, ``track_fps_no_refine_B256`` (the
-default with ``track_refine_steps = 0``: what the refinement costs), ``rows``. ``--workers``
+refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
+default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
+``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
+costs), ``rows``. ``--workers``
 runs the feature extraction in worker processes (on 2 cores they compete with the coarse
 stage's threads and gained nothing).
 """
@@ -77,8 +79,11 @@ def main(argv=None) -> int:
     model = load_model("two_finger")
     cfg = PipelineConfig(features=dataclasses.replace(PipelineConfig().features,
                                                       workers=a.workers))
-    # the default without the tracked frames' gradient refinement: what those steps cost
-    variants = {"default": cfg, "no_refine": dataclasses.replace(cfg, track_refine_steps=0)}
+    # the default without the palm turns, and without them and the tracked frames' gradient
+    # refinement: what each costs
+    no_turns = dataclasses.replace(cfg, track_palm_turns=0)
+    variants = {"default": cfg, "no_turns": no_turns,
+                "no_refine": dataclasses.replace(no_turns, track_refine_steps=0)}
     if not a.no_compiled:
         variants["compiled"] = dataclasses.replace(
             cfg, coarse=dataclasses.replace(cfg.coarse, compiled=True))

@@ -85,7 +85,10 @@ class PipelineConfig:
     ``contour_std`` variance that sets the gain (>= 1; 1: the same). Neighbouring samples' errors
     are correlated, so the data hold less than the gain's independent samples claim: with a
     factor the mean is pulled as before and its covariance is that gain's true one for the
-    noisier data (Joseph form)."""
+    noisier data (Joseph form). It does not pay as it is: the larger covariance raises the
+    next frames' gains, and the shape wanders (silhouette experiment, 50 seeds per user: r13
+    within ±2σ 0.50 -> 0.75 / 0.92 at 4 / 9, but its median error 2.0 / 1.8 -> 5.1 / 3.6 and
+    5.3 / 1.8 px, joint RMSE 5.6 -> 6.4 / 9.1°)."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""

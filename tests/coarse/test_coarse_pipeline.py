@@ -259,6 +259,22 @@ def _small_config() -> PipelineConfig:
                           track_refine_steps=4, track_palm_turns=4)
 
 
+def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
+    """``contour_cov_factor``: in a frame the outline update's mean is the same and its
+    covariance that of the same gain for noisier samples, so no smaller in any direction."""
+    from dataclasses import replace
+
+    _, masks = clip
+    base = replace(_small_config(), dtype="float64")  # the filter's own belief, untruncated
+    base = replace(base, tracker=replace(base.tracker, report_truncated=False))
+    m = torch.from_numpy(masks[:2, :1])
+    one = SilhouetteTracker(model, base).track(m, keep_cov=True)
+    four = SilhouetteTracker(model, replace(base, contour_cov_factor=4.0)).track(m, keep_cov=True)
+    torch.testing.assert_close(four.mean, one.mean, rtol=1e-9, atol=1e-9)
+    gap = torch.linalg.eigvalsh(four.cov[:, 0] - one.cov[:, 0])  # (B, n)
+    assert (gap > -1e-9).all() and (gap.amax(-1) > 1e-6).all()
+
+
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     """In float64 a sequence tracked with others equals it tracked alone to round-off; in
     float32 too without the refinement (whose Adam steps, normalised by the slope, can grow
@@ -293,6 +309,9 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     for bad in (-0.1, math.inf, "2"):
         with pytest.raises(ValueError, match="PipelineConfig.track_turn_quat_rel"):
             PipelineConfig(track_turn_quat_rel=bad)
+    for bad in (0.5, math.nan, True):
+        with pytest.raises(ValueError, match="PipelineConfig.contour_cov_factor"):
+            PipelineConfig(contour_cov_factor=bad)
 
 
 def test_carried_candidates_move_with_the_prediction(model, clip):
