@@ -77,21 +77,26 @@ class FingerProposals:
             D.append(p[:, self.kp[:, s + 1]] - p[:, self.kp[:, s]])  # (C, F, 3)
         self.D = torch.stack(D, 2).transpose(0, 1).contiguous()  # (F, C, S, 3)
 
-    def keypoints(self, x: Tensor) -> Tensor:
+    def keypoints(self, x: Tensor, last: int | None = None) -> Tensor:
         """(B, n) states -> (B, F, C, S + 1, 2) image keypoints (base, link ends) of every
-        finger in every table configuration, at x's palm pose and shape."""
+        finger in every table configuration, at x's palm pose and shape; ``last``: only the
+        last that many of them (the proposals need the tip and the joint before it)."""
         model = self.model
         L = model.layout
         B = x.shape[0]
         base = model.keypoints_3d(x)[:, self.kp[:, 0]]  # (B, F, 3)
         r = x[:, self.links]  # (B, F, S)
         D = self.D.to(x)
-        steps = torch.einsum("fcsk,bfs->bfcsk", D, r).cumsum(3)  # (B, F, C, S, 3)
-        p = torch.cat([base[:, :, None, None].expand(-1, -1, D.shape[1], 1, 3),
-                       base[:, :, None, None] + steps], 3)  # (B, F, C, S + 1, 3)
-        F, C, S1 = p.shape[1:4]
+        S = D.shape[2]
+        k = S + 1 if last is None else min(last, S + 1)
+        # keypoint i is base + the first i link vectors: only the last k are formed
+        first = S + 1 - k  # links summed into the first kept keypoint
+        start = base[:, :, None] + torch.einsum("fcsk,bfs->bfck", D[:, :, :first], r[..., :first])
+        steps = torch.einsum("fcsk,bfs->bfcsk", D[:, :, first:], r[..., first:]).cumsum(3)
+        p = torch.cat([start[:, :, :, None], start[:, :, :, None] + steps], 3)  # (B, F, C, k, 3)
+        F, C = p.shape[1:3]
         img = model.camera.project(x[:, L.t], x[:, L.q], p.reshape(B, -1, 3))
-        return img.reshape(B, F, C, S1, 2)
+        return img.reshape(B, F, C, k, 2)
 
     def propose(self, x: Tensor, feats: HandFeatures, per_protrusion: int = 2
                 ) -> tuple[Tensor, Tensor]:
@@ -113,7 +118,7 @@ class FingerProposals:
             B0, S0, n = x.shape
             th, va = self.propose(x.reshape(B0 * S0, n), _Repeat(feats, S0), per_protrusion)
             return th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
-        kp = self.keypoints(x)  # (B, F, C, S+1, 2)
+        kp = self.keypoints(x, last=2)  # (B, F, C, 2, 2)
         tip = kp[..., -1, :]
         pip = kp[..., -2, :]
         dt = x.dtype
