@@ -147,7 +147,10 @@ class PipelineConfig:
     kept candidates; the best ``coarse.keep`` distinct of all stay (0: none). Where no kept
     candidate is near the hand, its palm is usually turned ~12° and the joints bent to make up
     for it (4.9° where one is near); the gradient does not leave that minimum, and neither
-    does redrawing the palm or the fingers alone."""
+    does redrawing the palm or the fingers alone. Silhouette experiment, 100 seeds per user:
+    candidate recall 0.773 / 0.797 -> 0.819 / 0.824, joint RMSE 6.07 / 5.98 -> 6.00 / 5.72°,
+    at ~2.5× the coarse stage's time (``scripts/bench_track.py``, B = 256: 21.8 -> 8.5
+    frames/s); 0 where speed matters more."""
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""

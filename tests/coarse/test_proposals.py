@@ -58,7 +58,9 @@ def test_each_finger_gets_a_proposal_on_its_protrusion(model, scene):
     theta, valid = fp.propose(x, feats, per_protrusion=2)
     B, F, M, J = theta.shape
     assert (B, F, J) == (4, 2, 4) and valid.shape == (B, F, M)
-    assert torch.equal(valid[:, 0], feats.valid.repeat_interleave(2, 1))
+    P = M // 2  # the slots up to the last one any image fills; the rest are empty
+    assert feats.valid[:, :P].any(0)[-1] and not feats.valid[:, P:].any()
+    assert torch.equal(valid[:, 0], feats.valid[:, :P].repeat_interleave(2, 1))
     # the proposals' fingertips at the true palm pose, against the true fingertips
     tips = model.keypoints_2d(x)[:, fp.kp[:, -1]]  # (B, F, 2)
     for f in range(F):

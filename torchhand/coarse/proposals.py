@@ -110,7 +110,8 @@ class FingerProposals:
 
         Returns:
             ``(theta (B, F, M, J_f), valid (B, F, M))``: finger f's joint angles (the
-            ``self.cols[f]`` entries of the state), M = P · per_protrusion, the best first for
+            ``self.cols[f]`` entries of the state), M = P' · per_protrusion for the first P'
+            protrusion slots (up to the last one that any image fills), the best first for
             each protrusion; invalid where the protrusion slot is empty.
         """
         ftip, alpha, ok = feats.tip, feats.axis[..., 0], feats.valid
@@ -118,6 +119,11 @@ class FingerProposals:
             B0, S0, n = x.shape
             th, va = self.propose(x.reshape(B0 * S0, n), _Repeat(feats, S0), per_protrusion)
             return th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
+        # slots no image of the batch fills propose nothing: leave them out (features pack
+        # the seen protrusions first, so usually all but two or three of the eight go)
+        used = ok.any(0).nonzero()
+        P_used = int(used.max()) + 1 if used.numel() else 1
+        ftip, alpha, ok = ftip[:, :P_used], alpha[:, :P_used], ok[:, :P_used]
         kp = self.keypoints(x, last=2)  # (B, F, C, 2, 2)
         tip = kp[..., -1, :]
         pip = kp[..., -2, :]
