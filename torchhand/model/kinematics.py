@@ -287,8 +287,8 @@ class Kinematics:
         Returns:
             (B, P, 3), differentiable w.r.t. ``x`` (angles and shape).
         """
-        M, fast = self._tables(x)[2::2]
-        return fast.positions(x @ M.T)
+        _, _, M, _, anchored = self._tables(x)
+        return anchored.positions(x @ M.T)
 
     def points_and_joint_axes(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Positions of all points and the palm-frame axis of every joint angle, one FK call.
