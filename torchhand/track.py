@@ -284,15 +284,10 @@ class SilhouetteTracker:
         blk = block_search(self.matcher, starts, target, cfg.init_block_draws, generator,
                            rounds=1 if quick else cfg.init_rounds, pose_std=pose_std,
                            proposals=self._propose(starts, feats))
-        merged = CoarseResult(torch.cat([blk.x, res.x[:, n_starts:]], 1),
-                              torch.cat([blk.log_score, res.log_score[:, n_starts:]], 1),
-                              torch.cat([blk.energy, res.energy[:, n_starts:]], 1),
-                              res.evaluated + blk.evaluated)
-        order = merged.log_score.argsort(1, descending=True)[:, : cfg.coarse.keep]
-        n = x.shape[-1]
-        kept = CoarseResult(merged.x.gather(1, order[..., None].expand(-1, -1, n)),
-                            merged.log_score.gather(1, order), merged.energy.gather(1, order),
-                            merged.evaluated)
+        rest = CoarseResult(res.x[:, n_starts:], res.log_score[:, n_starts:],
+                            res.energy[:, n_starts:], res.evaluated)
+        merged = merge(blk, rest)
+        kept = merged.take(merged.log_score.argsort(1, descending=True)[:, : cfg.coarse.keep])
         return kept if quick else self.matcher.refine(kept, target)
 
     def _initial_set(self, res: CoarseResult) -> HypothesisSet:

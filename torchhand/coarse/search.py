@@ -21,7 +21,7 @@ from torch import Tensor
 from ..core import check_config_numbers, wrap_angle
 from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
-from .candidates import pose_index, project_to_constraints
+from .candidates import normal_draws, pose_index, project_to_constraints
 
 __all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "downsample_masks"]
 
@@ -103,6 +103,13 @@ class CoarseResult:
     log_score: Tensor  # (B, K) log-likelihood + log prior
     energy: Tensor  # (B, K) silhouette energy
     evaluated: Tensor  # (B,) candidates scored per sequence
+
+    def take(self, order: Tensor) -> "CoarseResult":
+        """The candidates ``order`` (B, K) of every sequence, in that order."""
+        n = self.x.shape[-1]
+        return CoarseResult(self.x.gather(1, order[..., None].expand(-1, -1, n)),
+                            self.log_score.gather(1, order), self.energy.gather(1, order),
+                            self.evaluated)
 
 
 def downsample_masks(masks: Tensor, scale: float) -> Tensor:
@@ -241,12 +248,9 @@ class CoarseMatcher:
         if steps == 0:
             if K == res.x.shape[1]:
                 return res
-            order = distinct_top(res.x, res.log_score, K, math.radians(c.distinct_deg),
-                                 self._joints.to(res.x.device))
-            n = res.x.shape[-1]
-            return CoarseResult(res.x.gather(1, order[..., None].expand(-1, -1, n)),
-                                res.log_score.gather(1, order), res.energy.gather(1, order),
-                                res.evaluated)
+            return res.take(distinct_top(res.x, res.log_score, K,
+                                         math.radians(c.distinct_deg),
+                                         self._joints.to(res.x.device)))
         idx = pose_index(self.model).to(res.x.device)
         unit = torch.empty(idx.numel(), dtype=res.x.dtype, device=res.x.device)
         unit[:2], unit[2:6] = c.refine_lr_px, c.refine_lr_quat
@@ -277,22 +281,19 @@ class CoarseMatcher:
             e = self.energy(x, target)
             lp = log_prior_fn(x) if log_prior_fn is not None else 0.0
             s = torch.where(valid, -e / c.temperature + lp, -math.inf)
-            n = x.shape[-1]
             if c.distinct_deg > 0:  # the best distinct of the refined and their starts
-                x, s, e = (torch.cat(v, 1) for v in ((x, res.x), (s, res.log_score),
-                                                      (e, res.energy)))
-                order = distinct_top(x, s, K, math.radians(c.distinct_deg),
-                                     self._joints.to(x.device))
-                return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
-                                    s.gather(1, order), e.gather(1, order), res.evaluated)
+                pool = CoarseResult(torch.cat([x, res.x], 1), torch.cat([s, res.log_score], 1),
+                                    torch.cat([e, res.energy], 1), res.evaluated)
+                return pool.take(distinct_top(pool.x, pool.log_score, K,
+                                              math.radians(c.distinct_deg),
+                                              self._joints.to(x.device)))
             # keep a refinement only where it helped
             better = s > res.log_score
             x = torch.where(better[..., None], x, res.x)
             s = torch.where(better, s, res.log_score)
             e = torch.where(better, e, res.energy)
-            order = s.argsort(1, descending=True)[:, :K]
-            return CoarseResult(x.gather(1, order[..., None].expand(-1, -1, n)),
-                                s.gather(1, order), e.gather(1, order), res.evaluated)
+            return CoarseResult(x, s, e, res.evaluated).take(
+                s.argsort(1, descending=True)[:, :K])
 
 
 def merge(a: CoarseResult, b: CoarseResult) -> CoarseResult:
@@ -333,8 +334,6 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
     Returns:
         The S improved starts, best first.
     """
-    from .candidates import normal_draws
-
     model = matcher.model
     B, S, n = start.shape
     lo, hi = (v.to(start) for v in model.joint_limits())
@@ -387,10 +386,9 @@ def block_search(matcher: CoarseMatcher, start: Tensor, target: Target, draws: i
             if cand.shape[2]:
                 keep_best(project_to_constraints(model, cand))
     score = -e_best / matcher.config.temperature
-    order = score.argsort(1, descending=True)
-    return CoarseResult(x.gather(1, order[..., None].expand(B, S, n)), score.gather(1, order),
-                        e_best.gather(1, order),
-                        torch.full((B,), evaluated[0], dtype=torch.long, device=start.device))
+    found = CoarseResult(x, score, e_best,
+                         torch.full((B,), evaluated[0], dtype=torch.long, device=start.device))
+    return found.take(score.argsort(1, descending=True))
 
 
 def palm_turns(matcher: CoarseMatcher, centre: Tensor, target: Target, draws: int,
@@ -413,8 +411,6 @@ def palm_turns(matcher: CoarseMatcher, centre: Tensor, target: Target, draws: in
     Returns:
         The ``draws`` turned poses, lowest energy first (``log_score`` is ``-E / temperature``).
     """
-    from .candidates import normal_draws
-
     model = matcher.model
     L = model.layout
     B, n = centre.shape
