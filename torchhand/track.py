@@ -33,6 +33,7 @@ from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_sea
 from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
+from .filter.consider import persistent_cov, update_bias_gain
 from .filter.ekf import _update_impl
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
@@ -89,6 +90,20 @@ class PipelineConfig:
     next frames' gains, and the shape wanders (silhouette experiment, 50 seeds per user: r13
     within ±2σ 0.50 -> 0.75 / 0.92 at 4 / 9, but its median error 2.0 / 1.8 -> 5.1 / 3.6 and
     5.3 / 1.8 px, joint RMSE 5.6 -> 6.4 / 9.1°)."""
+    persistent_outline_px: float = 1.5
+    """px: the std of an error of each outline sample that repeats in every frame (the
+    model's parts are not the hand's outline, and a pose that fits the silhouette wrongly
+    stays wrong in the same way), for the reported uncertainty alone (0: none). The filter
+    counts every frame's outline as new evidence, so the shape's variance shrinks as if such
+    errors averaged out, and they do not: in the silhouette experiment the shape's error stays
+    as large from frame 10 on while its σ halves. The reported covariance adds the part of the
+    estimate's error that the repeating errors cause, followed through the filter's own gains
+    (:mod:`torchhand.filter.consider`); the estimate is the same either way, bit for bit
+    (``SilhouetteTrack.filter_std`` is the filter's own). Silhouette experiment, 50 seeds per
+    user, last frame, within ±2σ: r13 0.44 / 0.56 -> 0.88 / 0.92 and all shape entries 0.58
+    -> 0.95 (0.90 at 1 px), steady from frame 20 on where the filter's own falls from 0.75;
+    joint angles 0.86 -> 0.91. On the tapered hand (not the model's primitives): r13 0.44 /
+    0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
@@ -168,6 +183,10 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
+        v = self.persistent_outline_px
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+            raise ValueError(f"PipelineConfig.persistent_outline_px: expected a finite number "
+                             f">= 0, got {v!r}")
         f = self.contour_cov_factor
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
@@ -197,7 +216,7 @@ class SilhouetteTrack:
     """Per-frame results of B sequences."""
 
     mean: Tensor  # (B, T, n) the most probable hypothesis (truncated: report_truncated)
-    std: Tensor  # (B, T, n)
+    std: Tensor  # (B, T, n) with the repeating outline errors' part (persistent_outline_px)
     n_live: Tensor  # (B, T) hypotheses alive
     spawned: Tensor  # (B, T) branches spawned
     rejected: Tensor  # (B, T) hypotheses rejected by a constraint
@@ -207,6 +226,8 @@ class SilhouetteTrack:
     fingers_seen: Tensor  # (B, T) fingers matched to a protrusion
     seconds: dict = field(default_factory=dict)  # time per stage
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
+    filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
+    # as fresh evidence (as ``std`` where persistent_outline_px is 0)
 
 
 class SilhouetteTracker:
@@ -363,7 +384,11 @@ class SilhouetteTracker:
         logw[rows, slot[go]] = hs.log_weight[rows, best[go]]
         logw = torch.where(active, logw, -torch.inf)
         logw = logw - torch.logsumexp(logw, 1, keepdim=True)
-        return HypothesisSet(mean, covs, active, logw), go
+        M = hs.bias_gain
+        if M is not None:  # it takes the best's shape covariance, so its shape's history too
+            M = M.clone()
+            M[rows, slot[go]] = hs.bias_gain[rows, best[go]]
+        return hs.replace(mean=mean, cov=covs, active=active, log_weight=logw, bias_gain=M), go
 
     def _redetect(self, hs: HypothesisSet, res: CoarseResult, feats: HandFeatures, target,
                   g: torch.Generator, dtype, secs: dict, wait: Tensor
@@ -471,7 +496,12 @@ class SilhouetteTracker:
         ll = info.log_likelihood.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
-        return HypothesisSet(x_lin.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
+        M = hs.bias_gain
+        if M is not None:  # the samples' repeating errors are the update's rows, in order
+            Hm = torch.where(info.observed[..., None], Hm, 0.0)
+            M = update_bias_gain(M.reshape(B * H, n, K), info.gain, Hm).reshape(B, H, n, K)
+        return hs.replace(mean=x_lin.reshape(B, H, n), cov=cov.reshape(B, H, n, n),
+                          log_weight=lw, bias_gain=M)
 
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,
@@ -518,12 +548,14 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov")}
+                               "fingers", "cov", "own")}
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
         pending = workers.submit(masks[:, 0])
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
+        if hs is not None and cfg.persistent_outline_px > 0 and hs.bias_gain is None:
+            hs = hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
         for t in range(T):
             t0 = time.perf_counter()
             feats = pending.result()
@@ -535,6 +567,9 @@ class SilhouetteTracker:
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
                 hs = self._initial_set(res)
+                if cfg.persistent_outline_px > 0:
+                    hs = hs.replace(bias_gain=hs.mean.new_zeros(
+                        hs.mean.shape + (self.outline.K,)))
             else:
                 hs = self.filter.predict(hs)
                 b = hs.best
@@ -589,6 +624,11 @@ class SilhouetteTracker:
             bi = hs.best
             ar = torch.arange(B)
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
+            out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+            if hs.bias_gain is not None and cfg.persistent_outline_px > 0:
+                # the estimate as before; its covariance with the repeating errors' part
+                c_b = self.filter.ekf.reported(hs.mean[ar, bi], persistent_cov(
+                    hs.cov[ar, bi], hs.bias_gain[ar, bi], cfg.persistent_outline_px ** 2))[1]
             carried = (res.x, hs.mean[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
@@ -606,5 +646,5 @@ class SilhouetteTracker:
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
-                               st("cov") if keep_cov else None)
+                               st("cov") if keep_cov else None, st("own"))
 

@@ -220,6 +220,12 @@ silhouettes:
   # neighbouring samples' errors are correlated, so the data hold less than the gain's
   # independent samples claim; the mean is pulled as before.
   contour_cov_factor: 1.0
+  # px: std of an error of each outline sample that repeats in every frame (the model's parts
+  # are not the hand's outline), for the reported uncertainty alone: the reported covariance
+  # adds the part of the estimate's error it causes through the filter's own gains, so the
+  # shape's sigma stops shrinking as if such errors averaged out (0: the filter's own). The
+  # estimate is the same either way.
+  persistent_outline_px: 1.5
   # px: outline samples farther than this from the boundary are not used (a part the mask does
   # not show: occluded, or another model's hand).
   contour_saturation: 15.0

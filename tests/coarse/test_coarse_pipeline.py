@@ -275,6 +275,35 @@ def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
     assert (gap > -1e-9).all() and (gap.amax(-1) > 1e-6).all()
 
 
+def test_persistent_outline_error_widens_the_reported_covariance_not_the_estimate(model, clip):
+    """``persistent_outline_px``: every frame's estimate is the same, its covariance the
+    filter's plus the repeating outline errors' part (positive semi-definite, and larger on
+    every shape entry from the first frame on); batched equals one at a time."""
+    from dataclasses import replace
+
+    _, masks = clip
+    base = replace(_small_config(), dtype="float64")
+    base = replace(base, tracker=replace(base.tracker, report_truncated=False),
+                   persistent_outline_px=0.0)
+    m = torch.from_numpy(masks[:, :3])
+    own = SilhouetteTracker(model, base).track(m, keep_cov=True)
+    wide = SilhouetteTracker(model, replace(base, persistent_outline_px=1.0))
+    out = wide.track(m, keep_cov=True)
+    torch.testing.assert_close(out.mean, own.mean, rtol=0, atol=0)
+    torch.testing.assert_close(out.filter_std, own.std, rtol=0, atol=0)
+    torch.testing.assert_close(own.filter_std, own.std, rtol=0, atol=0)
+    gap = out.cov - own.cov  # (B, T, n, n)
+    assert (torch.linalg.eigvalsh(gap) > -1e-9).all()
+    sh = model.layout.shape
+    extra = gap.diagonal(dim1=-2, dim2=-1)[..., sh]  # (B, T, S + 3)
+    assert (extra > 1e-3).all()
+    one = wide.track(m[1:2], keep_cov=True)
+    torch.testing.assert_close(one.cov[0], out.cov[1], rtol=1e-9, atol=1e-9)
+    for bad in (-0.5, math.inf, True):
+        with pytest.raises(ValueError, match="PipelineConfig.persistent_outline_px"):
+            PipelineConfig(persistent_outline_px=bad)
+
+
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     """In float64 a sequence tracked with others equals it tracked alone to round-off; in
     float32 too without the refinement (whose Adam steps, normalised by the slope, can grow
@@ -412,8 +441,9 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     past a bound where the data ask for it (this hand's fingers are longer than the model's
     ranges allow: link lengths end past theirs): within the row's own 3σ. (A bound of 1
     in state units, as this test had, let angles stray by up to a radian.) The reported
-    estimate (``report_truncated``, the pipeline's default) is that belief truncated; both are
-    taken from one run, since two runs differ in the last bits (BLAS) and a tracker's discrete
+    estimate (``report_truncated``, the pipeline's default) is that belief truncated, and its
+    covariance the one with the repeating outline errors' part truncated; all are taken from
+    one run, since two runs differ in the last bits (BLAS) and a tracker's discrete
     choices can grow that."""
     from torchhand.filter import truncate
 
@@ -432,12 +462,19 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
 
     ekf.reported = reported
     rep = tracker.track(masks, keep_cov=True)
-    assert len(seen) == masks.shape[1]
+    # per frame: the estimate from the filter's own belief, then its covariance from the one
+    # with the repeating outline errors' part (persistent_outline_px), at the same mean
+    assert cfg.persistent_outline_px > 0 and len(seen) == 2 * masks.shape[1]
+    own, wide = seen[0::2], seen[1::2]
+    assert all(torch.equal(a[0], b[0]) for a, b in zip(own, wide))
+    assert (torch.linalg.eigvalsh(torch.stack([b[1] - a[1] for a, b in zip(own, wide)]).double())
+            > -1e-4).all()
     assert torch.isfinite(rep.mean).all() and torch.isfinite(rep.std).all()
     assert (rep.n_live >= 1).all()
     n = model.n
     # (B, T, ...) per quantity, flattened over frames: means (B T, n), covariances (B T, n, n)
-    plain_m, plain_c, rep_m, rep_c = (torch.stack(q, 1).flatten(0, 1) for q in zip(*seen))
+    plain_m, plain_c, rep_m, _ = (torch.stack(q, 1).flatten(0, 1) for q in zip(*own))
+    _, wide_c, _, rep_c = (torch.stack(q, 1).flatten(0, 1) for q in zip(*wide))
     A, upper, lower = model.constraints.tensors(torch.zeros((), dtype=torch.float64))
     x, P = plain_m.double(), plain_c.double()
     row_sd = torch.einsum("kn,bnm,km->bk", A, P, A).clamp(min=0).sqrt()
@@ -445,8 +482,9 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     assert (v <= 3 * row_sd).all()
     f = extract_features(masks.reshape(-1, *masks.shape[2:]))
     assert f.forearm.all()
-    m, c = truncate(plain_m, plain_c, A.float(), upper.float(), lower.float(),
-                    cfg.tracker.skip_above)
+    bounds = (A.float(), upper.float(), lower.float(), cfg.tracker.skip_above)
+    m, _ = truncate(plain_m, plain_c, *bounds)
+    _, c = truncate(plain_m, wide_c, *bounds)
     torch.testing.assert_close(rep_m, m, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(rep_c, c, rtol=1e-5, atol=1e-4)
     assert torch.equal(rep.mean.reshape(-1, n), rep_m)

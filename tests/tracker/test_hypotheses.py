@@ -117,7 +117,8 @@ def test_spawn_reflects_mean_and_covariance_and_splits_weight(model):
     mean, cov = _belief(model, x)
     mean = x.clone()
     mh = MultiHypothesisEKF(model, replace(CFG, hypotheses=4))
-    hs = HypothesisSet.from_belief(mean, cov, 4)
+    M = torch.randn(4, 4, L.n, 3, generator=torch.Generator().manual_seed(5), dtype=F64)
+    hs = HypothesisSet.from_belief(mean, cov, 4).replace(bias_gain=M)
     out, n_new = mh.spawn(hs)
     assert (n_new >= 1).all()
     assert (out.n_live == 1 + n_new).all()
@@ -138,9 +139,27 @@ def test_spawn_reflects_mean_and_covariance_and_splits_weight(model):
         sign[i] = sign[di] = -1
         torch.testing.assert_close(out.cov[b, j], cov[b] * sign[:, None] * sign[None, :],
                                    rtol=0, atol=0)
+        # the error's sensitivity to repeating errors is reflected like the state
+        torch.testing.assert_close(out.bias_gain[b, 0], M[b, 0], rtol=0, atol=0)
+        torch.testing.assert_close(out.bias_gain[b, j], M[b, 0] * sign[:, None], rtol=0, atol=0)
         w = out.log_weight[b].exp()
         torch.testing.assert_close(w.sum(), torch.tensor(1.0, dtype=F64))
         torch.testing.assert_close(w[0], w[j])  # a branch takes half of its parent's weight
+
+
+def test_predict_moves_the_bias_gain_like_the_state(model):
+    """The prediction's ``F M``: each joint angle's row gains its velocity's row (F x adds
+    the velocity to the angle), every other row stays; without a bias gain there is none."""
+    L = model.layout
+    x = _tilted_states(model, 2, seed=4)
+    mean, cov = _belief(model, x)
+    mh = MultiHypothesisEKF(model, replace(CFG, hypotheses=2))
+    M = torch.randn(2, 2, L.n, 4, generator=torch.Generator().manual_seed(6), dtype=F64)
+    out = mh.predict(HypothesisSet.from_belief(mean, cov, 2).replace(bias_gain=M))
+    expect = M.clone()
+    expect[:, :, L.theta] += M[:, :, L.dtheta]
+    torch.testing.assert_close(out.bias_gain, expect, rtol=0, atol=0)
+    assert mh.predict(HypothesisSet.from_belief(mean, cov, 2)).bias_gain is None
 
 
 def test_a_hypothesis_violating_a_constraint_by_far_is_rejected(model, scenario):

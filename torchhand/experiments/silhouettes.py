@@ -20,6 +20,8 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
                                labelled, ``mirror_labelled_fraction`` how many swapped;
     ``r13_abs_err_median_px``  median over seeds of |r13 error| at the last frame;
     ``r13_coverage_2sigma``    fraction of seeds with the true r13 within ±2σ there;
+                               ``r13_coverage_2sigma_filter`` with the filter's own σ
+                               (without ``persistent_outline_px``'s part);
     ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
                                candidates, within 10° on every joint (in the sequence's
                                labelling); ``candidate_recall_either_labelling`` where a
@@ -112,6 +114,8 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "mirror_labelled_fraction": float(mirrored.double().mean()),
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
+            "r13_coverage_2sigma_filter": float(
+                (e13 <= 2 * track.filter_std[:, -1, i13]).double().mean()),
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),

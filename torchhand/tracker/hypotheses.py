@@ -27,12 +27,14 @@ update on the branching path).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from ..filter.consider import carry_bias_gain
 from ..model.hand import HandModel
 from ..model.mirror import MirrorParts
 from .config import TrackerConfig
@@ -49,6 +51,15 @@ class HypothesisSet:
     cov: Tensor  # (B, H, n, n)
     active: Tensor  # (B, H) bool
     log_weight: Tensor  # (B, H), normalised over the active slots; -inf where inactive
+    bias_gain: Tensor | None = None
+    """(B, H, n, k) or None: how each slot's estimate error depends on k observation errors
+    that repeat from frame to frame (a consider covariance's sensitivity, ``M`` of
+    :mod:`torchhand.filter.consider`). It follows the filter's own gains and
+    never changes them; None: not tracked."""
+
+    def replace(self, **changes) -> "HypothesisSet":
+        """A copy with the given fields changed (the others, ``bias_gain`` included, kept)."""
+        return dataclasses.replace(self, **changes)
 
     @classmethod
     def from_belief(cls, mean: Tensor, cov: Tensor, capacity: int) -> "HypothesisSet":
@@ -269,7 +280,11 @@ class MultiHypothesisEKF:
             1, slot_parent, is_b.to(mean.dtype))
         lw = hs.log_weight.gather(1, slot_parent) - torch.log1p(children.gather(1, slot_parent))
         lw = torch.where(active, lw, -math.inf)
-        return HypothesisSet(mean, cov, active, lw), n_new
+        M = hs.bias_gain
+        if M is not None:  # a branch's error is its parent's, permuted and signed like its state
+            M = _gather_slots(M, slot_parent)
+            M = M.gather(2, perm[..., None].expand_as(M)) * sign[..., None]
+        return hs.replace(mean=mean, cov=cov, active=active, log_weight=lw, bias_gain=M), n_new
 
     # --------------------------------------------------------------------- reject and merge
     def reject(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor]:
@@ -288,8 +303,8 @@ class MultiHypothesisEKF:
         all_bad = (bad | ~hs.active).all(1, keepdim=True)
         bad = bad & ~(all_bad & (torch.arange(H, device=c.device) == least))
         active = hs.active & ~bad
-        return HypothesisSet(hs.mean, hs.cov, active, torch.where(active, hs.log_weight,
-                                                                   -math.inf)), bad.sum(1)
+        return hs.replace(active=active, log_weight=torch.where(active, hs.log_weight,
+                                                                -math.inf)), bad.sum(1)
 
     def merge(self, hs: HypothesisSet) -> tuple[HypothesisSet, Tensor, Tensor]:
         """Absorb near-duplicates into more probable ones, prune light ones, renormalise;
@@ -323,15 +338,19 @@ class MultiHypothesisEKF:
         active = active & ~light
         lw = torch.where(active, lw, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
-        return HypothesisSet(hs.mean, hs.cov, active, lw), merged, light.sum(1)
+        return hs.replace(active=active, log_weight=lw), merged, light.sum(1)
 
     # --------------------------------------------------------------------------------- frame
     def predict(self, hs: HypothesisSet) -> HypothesisSet:
         """The motion model for every slot."""
         B, H, n = hs.mean.shape
         mean, cov = self.ekf.predict(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n))
-        return HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active,
-                             hs.log_weight)
+        M = hs.bias_gain
+        if M is not None:  # F M: the same row additions as F x
+            L = self.model.layout
+            M = M.clone()
+            M[:, :, L.theta] = hs.bias_gain[:, :, L.theta] + hs.bias_gain[:, :, L.dtheta]
+        return hs.replace(mean=mean.reshape(B, H, n), cov=cov.reshape(B, H, n, n), bias_gain=M)
 
     def correct(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None,
                 noise_var: Tensor | None = None, start: Tensor | None = None
@@ -361,7 +380,9 @@ class MultiHypothesisEKF:
                                          rep(y), rep(visible), rep(noise_var), x0)
         ll = ll.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
-        hs = HypothesisSet(mean.reshape(B, H, n), cov.reshape(B, H, n, n), hs.active, lw)
+        cov = cov.reshape(B, H, n, n)
+        M = None if hs.bias_gain is None else carry_bias_gain(hs.bias_gain, hs.cov, cov)
+        hs = hs.replace(mean=mean.reshape(B, H, n), cov=cov, log_weight=lw, bias_gain=M)
         hs, rejected = self.reject(hs)
         hs, merged, pruned = self.merge(hs)
         return hs, {"spawned": spawned, "rejected": rejected, "merged": merged,
