@@ -80,7 +80,8 @@ def main(argv=None) -> int:
                 ok = m[k] <= v if op == "<=" else m[k] >= v
                 marks.append(f"{k} {m[k]:.3g} ({'ok' if ok else 'MISSED'} {op} {v})")
             print(f"{model:11s} {user:7s} " + ", ".join(marks)
-                  + f", r13 coverage {m['r13_coverage_2sigma']:.2f}, joint RMSE as labelled "
+                  + f", r13 coverage {m['r13_coverage_2sigma']:.2f} (with the filter's own σ "
+                  f"{m['r13_coverage_2sigma_filter']:.2f}), joint RMSE as labelled "
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
                   "of the sequences tracked in the mirror labelling), candidate recall in "
                   f"either labelling {m['candidate_recall_either_labelling']:.3g}")

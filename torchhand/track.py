@@ -16,6 +16,7 @@ searched), and its best candidates become the initial hypotheses.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -228,6 +229,12 @@ class SilhouetteTrack:
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
     filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
     # as fresh evidence (as ``std`` where persistent_outline_px is 0)
+
+    def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
+        """The results of the sequences ``rows`` (a slice or an index of the B)."""
+        return dataclasses.replace(self, **{
+            f.name: getattr(self, f.name)[rows] for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), Tensor)})
 
 
 class SilhouetteTracker:

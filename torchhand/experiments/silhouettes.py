@@ -104,6 +104,8 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
         err = torch.where(mirrored[:, None, None], err_m, err)
     i13 = L.index("r13")
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
+    own = getattr(track, "filter_std", None)
+    own = track.std if own is None else own
     cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
@@ -114,8 +116,7 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "mirror_labelled_fraction": float(mirrored.double().mean()),
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
-            "r13_coverage_2sigma_filter": float(
-                (e13 <= 2 * track.filter_std[:, -1, i13]).double().mean()),
+            "r13_coverage_2sigma_filter": float((e13 <= 2 * own[:, -1, i13]).double().mean()),
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
@@ -161,10 +162,7 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         out[name] = {}
         for u, user in enumerate(users):
             sl = slice(u * exp.seeds, (u + 1) * exp.seeds)
-            sub = type(track)(*(getattr(track, f)[sl] for f in (
-                "mean", "std", "n_live", "spawned", "rejected", "candidates", "coarse_energy",
-                "observed_rows", "fingers_seen")))
-            out[name][user] = _metrics(sub, xf[sl], model)
+            out[name][user] = _metrics(track.sequences(sl), xf[sl], model)
     out["settings"] = {k: v for k, v in asdict(exp).items() if k != "pipeline"}
     out["settings"]["pipeline"] = asdict(exp.pipeline)
     out["timing"] = timing

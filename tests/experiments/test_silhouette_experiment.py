@@ -1,0 +1,47 @@
+"""The silhouette experiment end to end on a tiny setting: every user's metrics, both
+coverages."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+
+from torchhand.coarse.search import CoarseConfig
+from torchhand.experiments.silhouettes import SilhouetteExperiment, run_silhouette_experiment
+from torchhand.model import load_model
+from torchhand.synth import Motion, render_masks, synthesize_motion
+from torchhand.track import PipelineConfig, SilhouetteTracker
+
+SMALL = PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
+                                           refine_steps=1), init_block_draws=8, init_starts=2,
+                       track_block_draws=6, track_refine_steps=2, track_palm_turns=2)
+
+
+def test_experiment_reports_both_coverages_per_user():
+    exp = SilhouetteExperiment(seeds=1, frames=3, models=("two_finger",), pipeline=SMALL)
+    res = run_silhouette_experiment(exp)
+    assert set(res["two_finger"]) == {"r13_35", "r13_40"}
+    for m in res["two_finger"].values():
+        for key in ("joint_rmse_deg", "r13_abs_err_median_px", "r13_coverage_2sigma",
+                    "r13_coverage_2sigma_filter", "candidate_recall"):
+            assert 0 <= m[key] < float("inf"), key
+    assert res["settings"]["pipeline"]["persistent_outline_px"] == SMALL.persistent_outline_px
+
+
+def test_a_tracks_sequences_are_sliced_in_every_field():
+    model = load_model("two_finger")
+    g = torch.Generator().manual_seed(0)
+    x = synthesize_motion(model, model.rough_shape().expand(3, -1), 2, g,
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
+    # untruncated, the reported σ is the filter's own widened (truncating both can shrink
+    # the wider one a little more where a constraint cuts it)
+    cfg = replace(SMALL, tracker=replace(SMALL.tracker, report_truncated=False))
+    track = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
+    assert (track.std >= track.filter_std - 1e-6).all()
+    assert (track.std[..., model.layout.shape] > track.filter_std[..., model.layout.shape]).all()
+    sub = track.sequences(slice(1, 3))
+    for name in ("mean", "std", "filter_std", "cov", "candidates", "n_live", "fingers_seen"):
+        assert torch.equal(getattr(sub, name), getattr(track, name)[1:3]), name
+    assert sub.seconds == track.seconds
