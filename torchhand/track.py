@@ -104,7 +104,9 @@ class PipelineConfig:
     user, last frame, within ±2σ: r13 0.44 / 0.56 -> 0.88 / 0.92 and all shape entries 0.58
     -> 0.95 (0.90 at 1 px), steady from frame 20 on where the filter's own falls from 0.75;
     joint angles 0.86 -> 0.91. On the tapered hand (not the model's primitives): r13 0.44 /
-    0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86."""
+    0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86. (Those are of the untruncated σ; the experiment's
+    own r13 figure, 100 seeds per user: 0.52 / 0.55 -> 0.97 / 0.97, tapered 0.54 / 0.59 ->
+    0.93 / 0.94.)"""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
