@@ -471,6 +471,13 @@ class SilhouetteTracker:
         moved[..., idx] = x[..., idx] + (predicted - ref)[:, None, idx]
         return project_to_constraints(self.model, moved)
 
+    def _with_bias_gain(self, hs: HypothesisSet | None) -> HypothesisSet | None:
+        """``hs`` following its outline samples' repeating errors from here on (a zero
+        ``bias_gain``, (B, H, n, K)) where ``persistent_outline_px`` asks and it does not yet."""
+        if hs is None or self.config.persistent_outline_px <= 0 or hs.bias_gain is not None:
+            return hs
+        return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
+
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
@@ -563,8 +570,7 @@ class SilhouetteTracker:
         # while this process tracks the current one
         pending = workers.submit(masks[:, 0])
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
-        if hs is not None and cfg.persistent_outline_px > 0 and hs.bias_gain is None:
-            hs = hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
+        hs = self._with_bias_gain(hs)
         for t in range(T):
             t0 = time.perf_counter()
             feats = pending.result()
@@ -575,10 +581,7 @@ class SilhouetteTracker:
             target = self.matcher.target(mask_t, dtype)
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
-                hs = self._initial_set(res)
-                if cfg.persistent_outline_px > 0:
-                    hs = hs.replace(bias_gain=hs.mean.new_zeros(
-                        hs.mean.shape + (self.outline.K,)))
+                hs = self._with_bias_gain(self._initial_set(res))
             else:
                 hs = self.filter.predict(hs)
                 b = hs.best

@@ -28,7 +28,7 @@ def _system(seed: int = 0, T: int = 25, n: int = 3, m: int = 5):
 
 def test_carry_is_i_minus_kh_for_a_kalman_update():
     """``P⁺ (P̄)⁻¹ M`` equals ``(I - K H) M`` of the update that took ``P̄`` to ``P⁺``, and
-    ``update_bias_gain`` adds the gain on the update's own rows (placed by ``cols``)."""
+    ``update_bias_gain`` adds the gain (the update's rows are the repeating errors)."""
     g = torch.Generator().manual_seed(3)
     B, n, m, k = 4, 5, 3, 7
     A = torch.randn(B, n, n, generator=g, dtype=F64)
@@ -41,9 +41,8 @@ def test_carry_is_i_minus_kh_for_a_kalman_update():
     M = torch.randn(B, n, k, generator=g, dtype=F64)
     ikh = torch.eye(n, dtype=F64) - info.gain @ H
     assert_close(carry_bias_gain(M, P, post), ikh @ M, rtol=1e-10, atol=1e-10)
-    expect = ikh @ M
-    expect[..., 2:5] += info.gain
-    assert_close(update_bias_gain(M, info.gain, H, slice(2, 5)), expect, rtol=1e-12,
+    Mm = M[..., :m]
+    assert_close(update_bias_gain(Mm, info.gain, H), ikh @ Mm + info.gain, rtol=1e-12,
                  atol=1e-12)
     # a prior that is not positive definite (an inactive slot's arithmetic) keeps M
     bad = P.clone()

@@ -24,23 +24,18 @@ from ..core import symmetrize
 __all__ = ["carry_bias_gain", "persistent_cov", "update_bias_gain"]
 
 
-def update_bias_gain(M: Tensor, K: Tensor, H: Tensor, cols: slice | None = None) -> Tensor:
-    """``M`` through a Kalman update whose rows are (some of) the repeating errors.
+def update_bias_gain(M: Tensor, K: Tensor, H: Tensor) -> Tensor:
+    """``M`` through a Kalman update whose m rows are the k = m repeating errors, in order.
 
     Args:
-        M: (B, n, k) the error's sensitivity to the repeating errors before the update.
+        M: (B, n, m) the error's sensitivity to the repeating errors before the update.
         K: (B, n, m) the update's gain (zero columns for rows it did not use).
         H: (B, m, n) its Jacobian (rows it did not use: zero).
-        cols: where the update's m rows sit among the k (None: all of them, m = k).
 
     Returns:
-        (B, n, k) ``(I - K H) M + K E``.
+        (B, n, m) ``(I - K H) M + K``.
     """
-    out = M - K @ (H @ M)
-    if cols is None:
-        return out + K
-    out[..., cols] = out[..., cols] + K
-    return out
+    return M - K @ (H @ M) + K
 
 
 def persistent_cov(cov: Tensor, M: Tensor, var: Tensor | float) -> Tensor:
