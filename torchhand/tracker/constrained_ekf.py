@@ -137,16 +137,18 @@ class ConstrainedEKF:
         Qb = Q.expand(B, -1, -1).clone()
         L = self.model.layout
         Qb[:, L.q, L.q] = quaternion_noise(mean[:, L.q], self.config)
-        # F = I + (θ ← θ̇) is a 0/1 matrix: F x and F P Fᵀ as row and column additions, O(n²)
-        # instead of two dense n³ products (the same sums, so the same numbers)
-        th, dth = L.theta, L.dtheta
-        x = mean.clone()
-        x[:, th] = mean[:, th] + mean[:, dth]
-        FP = cov.clone()
-        FP[:, th] = cov[:, th] + cov[:, dth]
-        P = FP.clone()
-        P[:, :, th] = FP[:, :, th] + FP[:, :, dth]
-        return x, symmetrize(P + Qb)
+        FP = self.transition(cov, -2)
+        return self.transition(mean, -1), symmetrize(self.transition(FP, -1) + Qb)
+
+    def transition(self, t: Tensor, dim: int) -> Tensor:
+        """The motion model's ``F`` applied along ``dim`` of ``t`` (F x: dim -1 of (B, n);
+        F P Fᵀ: dims -2 then -1): F = I + (θ ← θ̇) is a 0/1 matrix, so each joint angle's
+        entry gains its velocity's, O(n²) instead of a dense n³ product."""
+        L = self.model.layout
+        out = t.clone()
+        out.narrow(dim, L.theta.start, L.theta.stop - L.theta.start).add_(
+            t.narrow(dim, L.dtheta.start, L.dtheta.stop - L.dtheta.start))
+        return out
 
     def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,
                 noise_var: Tensor | None = None, start: Tensor | None = None

@@ -345,11 +345,7 @@ class MultiHypothesisEKF:
         """The motion model for every slot."""
         B, H, n = hs.mean.shape
         mean, cov = self.ekf.predict(hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n))
-        M = hs.bias_gain
-        if M is not None:  # F M: the same row additions as F x
-            L = self.model.layout
-            M = M.clone()
-            M[:, :, L.theta] = hs.bias_gain[:, :, L.theta] + hs.bias_gain[:, :, L.dtheta]
+        M = None if hs.bias_gain is None else self.ekf.transition(hs.bias_gain, -2)  # F M
         return hs.replace(mean=mean.reshape(B, H, n), cov=cov.reshape(B, H, n, n), bias_gain=M)
 
     def correct(self, hs: HypothesisSet, y: Tensor, visible: Tensor | None,
