@@ -172,6 +172,19 @@ class PipelineConfig:
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""
+    kept_candidates: int = 32
+    """candidates per sequence and frame that the coarse stage keeps after its gradient
+    refinement: the best distinct (``coarse.distinct_deg``) of the refined and their starts.
+    They are the frame's coarse hypotheses (``SilhouetteTrack.candidates``) and are carried
+    into the next frame's search (``track_carry``); the first frame refines as many. The
+    search itself keeps ``coarse.keep``, so this costs little: the refinement's pool (the
+    search's kept, the palm turns, and their starts) is already there. A silhouette fits many
+    poses nearly equally well, so the more of that pool is kept, the likelier the true pose
+    is among them. In the silhouette experiment (16 seeds per user, 1,760 frames) keeping 8 /
+    16 / 24 / 32 of a search that keeps 8 gave candidate recall 0.835 / 0.880 / 0.921 / 0.921;
+    32 and 48 of one that keeps 16 (``coarse.keep``) 0.933 / 0.937, in the same time within
+    the machine's noise. The recall of the best 8 of them rose too (0.835 -> 0.861: the
+    carried candidates help the search), as did joint RMSE (5.16 -> 5.10°)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -198,6 +211,9 @@ class PipelineConfig:
         if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
             raise ValueError(f"PipelineConfig.track_palm_turns: expected an int >= 0, got "
                              f"{turns!r}")
+        k = self.kept_candidates
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
         for name in ("track_turn_shift_px", "track_turn_quat_rel"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
@@ -304,8 +320,9 @@ class SilhouetteTracker:
         x = torch.cat([initial_candidates(self.model, wrist, u, scale * f, N // 3, generator,
                                           shape=shape)
                        for f in (0.85, 1.0, 1.15)], 1).to(dtype)
+        kept_n = max(cfg.coarse.keep, cfg.kept_candidates)
         res = self.matcher.select(x, torch.zeros(x.shape[:2], dtype=dtype), target,
-                                  keep=max(n_starts, cfg.coarse.keep))
+                                  keep=max(n_starts, kept_n))
         starts = res.x[:, : n_starts]
         q = starts[:, 0, self.model.layout.q]
         pose_std = torch.cat([torch.full((len(q), 2), cfg.init_shift_std_px, dtype=dtype),
@@ -317,8 +334,8 @@ class SilhouetteTracker:
         rest = CoarseResult(res.x[:, n_starts:], res.log_score[:, n_starts:],
                             res.energy[:, n_starts:], res.evaluated)
         merged = merge(blk, rest)
-        kept = merged.take(merged.log_score.argsort(1, descending=True)[:, : cfg.coarse.keep])
-        return kept if quick else self.matcher.refine(kept, target)
+        kept = merged.take(merged.log_score.argsort(1, descending=True)[:, :kept_n])
+        return kept if quick else self.matcher.refine(kept, target, keep=cfg.kept_candidates)
 
     def _initial_set(self, res: CoarseResult) -> HypothesisSet:
         """The best coarse candidates as the first hypotheses, with the prior's spread."""
@@ -446,7 +463,7 @@ class SilhouetteTracker:
                              res.energy, res.evaluated)
         return self.matcher.refine(start, target, log_prior_fn=lp,
                                    steps=self.config.track_refine_steps,
-                                   keep=self.config.coarse.keep)
+                                   keep=self.config.kept_candidates)
 
     def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator
                     ) -> CoarseResult:
@@ -615,6 +632,7 @@ class SilhouetteTracker:
                 if cfg.track_refine_steps or cfg.track_palm_turns:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
+                res = res.first(cfg.kept_candidates)  # every frame reports as many
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

@@ -108,8 +108,9 @@ pipeline:
     candidates: 64
     # candidates per sequence for the first frame (no prediction yet).
     init_candidates: 4096
-    # candidates kept per sequence (the coarse hypotheses).
-    keep: 8
+    # candidates the search keeps per sequence: the refinement's starts (the tracker keeps
+    # kept_candidates of the refined and their starts).
+    keep: 16
     # the prior-ordered search evaluates its candidates in this many chunks.
     stages: 3
     # a sequence stops searching once its best energy is below this.
@@ -278,6 +279,10 @@ pipeline:
   # std of the turns' palm draws: px, and relative to |q| (0.08: ~9 degrees of turn).
   track_turn_shift_px: 2.0
   track_turn_quat_rel: 0.08
+  # candidates per sequence and frame kept after the refinement (the best distinct of the
+  # refined and their starts): the frame's coarse hypotheses, carried into the next frame's
+  # search. The search itself keeps coarse.keep; the first frame refines as many as this.
+  kept_candidates: 32
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true

@@ -162,6 +162,49 @@ def test_refined_candidates_stay_distinct(model, clip):
     assert float(err(res.x[:, :4]).mean()) < float(err(c).mean())
 
 
+def test_refinement_keeps_up_to_twice_its_input_from_the_refined_and_their_starts(model, clip):
+    """``keep`` beyond the input: the kept come from the refined candidates and their starts
+    (each kept one is a start, exactly, or has its refined energy), best first, the first
+    ones apart by ``distinct_deg``; without the rule no more than the input come back."""
+    from dataclasses import replace
+
+    from torchhand.coarse.search import CoarseResult
+
+    tr, tgt, c, e = _perturbed_candidates(model, clip)
+    score = -e / tr.matcher.config.temperature
+    start = CoarseResult(c, score, e, torch.full((3,), 4))
+    K = c.shape[1]
+    res = tr.matcher.refine(start, tgt, steps=8, keep=2 * K)
+    assert res.x.shape == (3, 2 * K, model.n)
+    assert (res.log_score[:, :-1] >= res.log_score[:, 1:]).all()
+    is_start = (res.x[:, :, None] == c[:, None]).all(-1).any(-1)  # (B, 2K)
+    assert (is_start.sum(1) >= 1).all() and (~is_start).any()
+    with torch.no_grad():
+        again = tr.matcher.energy(res.x, tgt)
+    torch.testing.assert_close(again, res.energy, rtol=1e-5, atol=1e-6)
+    th = model.layout.theta
+    gap = (res.x[:, :2, None, th] - res.x[:, None, :2, th]).abs().amax(-1)[:, 0, 1]
+    assert (gap >= math.radians(tr.matcher.config.distinct_deg) - 1e-6).all()
+    tr.matcher.config = replace(tr.matcher.config, distinct_deg=0.0)
+    assert tr.matcher.refine(start, tgt, steps=2, keep=2 * K).x.shape[1] == K
+
+
+def test_coarse_result_first_trims_or_fills_with_copies_never_preferred():
+    from torchhand.coarse.search import CoarseResult
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 3, 5, generator=g, dtype=F64)
+    s, e = torch.tensor([[3.0, 2.0, 1.0], [0.0, -1.0, -2.0]], dtype=F64), torch.rand(2, 3, dtype=F64)
+    res = CoarseResult(x, s, e, torch.tensor([7, 9]))
+    two = res.first(2)
+    assert torch.equal(two.x, x[:, :2]) and torch.equal(two.log_score, s[:, :2])
+    five = res.first(5)
+    assert five.x.shape == (2, 5, 5) and torch.equal(five.x[:, :3], x)
+    assert torch.equal(five.x[:, 3:], x[:, 2:3].expand(2, 2, 5))
+    assert torch.isneginf(five.log_score[:, 3:]).all() and torch.isinf(five.energy[:, 3:]).all()
+    assert torch.equal(five.evaluated, res.evaluated) and res.first(3).x.shape == x.shape
+
+
 def test_search_prior_log_prob_is_the_draws_gaussian(model, clip):
     """SearchPrior.log_prob is scipy's Gaussian log density over the pose entries, up to its
     constant, with the widened and floored covariance; for the (unprojected) draws it equals
@@ -256,7 +299,7 @@ def _small_config() -> PipelineConfig:
     return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
                                               refine_steps=1), init_block_draws=8,
                           init_starts=2, track_block_draws=6,
-                          track_refine_steps=4, track_palm_turns=4)
+                          track_refine_steps=4, track_palm_turns=4, kept_candidates=6)
 
 
 def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
@@ -318,7 +361,7 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
         out = tr.track(torch.from_numpy(masks))
         assert out.mean.dtype == getattr(torch, cfg.dtype)
         assert out.mean.shape == (3, 4, model.n) and torch.isfinite(out.mean).all()
-        assert out.candidates.shape == (3, 4, 4, model.n)
+        assert out.candidates.shape == (3, 4, 6, model.n)  # kept_candidates
         assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
         one = tr.track(torch.from_numpy(masks[1:2]))
         torch.testing.assert_close(one.mean[0], out.mean[1], **tol)
@@ -341,6 +384,27 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     for bad in (0.5, math.nan, True):
         with pytest.raises(ValueError, match="PipelineConfig.contour_cov_factor"):
             PipelineConfig(contour_cov_factor=bad)
+
+
+def test_every_frame_reports_kept_candidates(model, clip):
+    """``kept_candidates`` sets the width of every frame's candidates: beyond the search's
+    ``coarse.keep`` where the refinement's pool has them; without any refinement the search's
+    own, copies of its last filling the rest; fewer than ``coarse.keep`` trims."""
+    from dataclasses import replace
+
+    _, masks = clip
+    m = torch.from_numpy(masks[:2])
+    bare = replace(_small_config(), track_refine_steps=0, track_palm_turns=0)
+    out = SilhouetteTracker(model, bare).track(m)
+    assert out.candidates.shape == (2, 4, 6, model.n)
+    # tracked frames: 4 from the search, then copies of the 4th
+    assert torch.equal(out.candidates[:, 1:, 4:], out.candidates[:, 1:, 3:4].expand(-1, -1, 2, -1))
+    assert not torch.equal(out.candidates[:, 0, 4], out.candidates[:, 0, 3])  # refined there
+    few = SilhouetteTracker(model, replace(_small_config(), kept_candidates=2)).track(m)
+    assert few.candidates.shape == (2, 4, 2, model.n)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="PipelineConfig.kept_candidates"):
+            PipelineConfig(kept_candidates=bad)
 
 
 def test_carried_candidates_move_with_the_prediction(model, clip):

@@ -34,8 +34,11 @@ class CoarseConfig:
     """candidates per sequence and tracked frame, in prior order."""
     init_candidates: int = 4096
     """candidates per sequence for the first frame (no prediction yet)."""
-    keep: int = 8
-    """candidates kept per sequence (the coarse hypotheses)."""
+    keep: int = 16
+    """candidates the search keeps per sequence, the refinement's starts (the tracker keeps
+    ``PipelineConfig.kept_candidates`` of the refined and their starts). 16 instead of 8 with
+    32 kept after the refinement: candidate recall 0.921 -> 0.933 in the silhouette experiment
+    (16 seeds per user)."""
     stages: int = 3
     """the prior-ordered search evaluates its candidates in this many chunks."""
     good_energy: float = 0.12
@@ -110,6 +113,22 @@ class CoarseResult:
         return CoarseResult(self.x.gather(1, order[..., None].expand(-1, -1, n)),
                             self.log_score.gather(1, order), self.energy.gather(1, order),
                             self.evaluated)
+
+    def first(self, K: int) -> "CoarseResult":
+        """The first K candidates of every sequence (the best, where sorted). Where there are
+        fewer, copies of the last one fill the rest, with score -inf and energy inf so that
+        they are never preferred: a copy adds nothing, it keeps every frame the same width."""
+        short = K - self.x.shape[1]
+        if short <= 0:
+            return CoarseResult(self.x[:, :K], self.log_score[:, :K], self.energy[:, :K],
+                                self.evaluated)
+
+        def fill(v: Tensor, value: float | None = None) -> Tensor:
+            last = v[:, -1:].expand(v.shape[0], short, *v.shape[2:])
+            return torch.cat([v, last if value is None else torch.full_like(last, value)], 1)
+
+        return CoarseResult(fill(self.x), fill(self.log_score, -math.inf),
+                            fill(self.energy, math.inf), self.evaluated)
 
 
 def downsample_masks(masks: Tensor, scale: float) -> Tensor:
@@ -237,15 +256,18 @@ class CoarseMatcher:
             steps: Adam steps (None: ``config.refine_steps``). Adam moves each coordinate
                 about one unit per step whatever the slope, so a candidate ``k`` units off
                 needs at least ``k`` steps.
-            keep: candidates returned, the best (None: as many as ``res`` has).
+            keep: candidates returned, the best (None: as many as ``res`` has). With
+                ``distinct_deg`` they come from the refined and their starts, so up to twice
+                as many as ``res`` has; otherwise up to as many.
 
         Returns:
-            (B, keep) candidates, best first.
+            (B, keep) candidates, best first (fewer where the pool has fewer).
         """
         c = self.config
         steps = c.refine_steps if steps is None else steps
-        K = res.x.shape[1] if keep is None else min(keep, res.x.shape[1])
+        K = res.x.shape[1] if keep is None else keep
         if steps == 0:
+            K = min(K, res.x.shape[1])
             if K == res.x.shape[1]:
                 return res
             return res.take(distinct_top(res.x, res.log_score, K,
