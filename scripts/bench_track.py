@@ -14,7 +14,8 @@ pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
 refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
 ``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
-costs), ``rows``. ``--workers``
+costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by the search and
+after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32), ``rows``. ``--workers``
 runs the feature extraction in worker processes (on 2 cores they compete with the coarse
 stage's threads and gained nothing).
 """
@@ -82,7 +83,10 @@ def main(argv=None) -> int:
     # the default without the palm turns, and without them and the tracked frames' gradient
     # refinement: what each costs
     no_turns = dataclasses.replace(cfg, track_palm_turns=0)
-    variants = {"default": cfg, "no_turns": no_turns,
+    # and keeping 8 candidates, in the search and after the refinement: what 16 and 32 cost
+    kept8 = dataclasses.replace(cfg, kept_candidates=8,
+                                coarse=dataclasses.replace(cfg.coarse, keep=8))
+    variants = {"default": cfg, "kept8": kept8, "no_turns": no_turns,
                 "no_refine": dataclasses.replace(no_turns, track_refine_steps=0)}
     if not a.no_compiled:
         variants["compiled"] = dataclasses.replace(

@@ -245,11 +245,14 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     log-likelihood plus log prior) than it started, ordered by it; a tight prior 6° off the
     truth on every joint pulls the joints towards its mean, away from where the energy alone
     takes them."""
+    from dataclasses import replace
+
     from torchhand.coarse.search import CoarseResult
 
     x, _ = clip
     L = model.layout
     tr, tgt, c, e = _perturbed_candidates(model, clip)
+    tr.config = replace(tr.config, kept_candidates=c.shape[1])  # as many as start
     cov = torch.diag_embed(torch.full((3, model.n), math.radians(1) ** 2, dtype=F64))
     centre = x[:, 2].clone()
     centre[:, L.theta] += math.radians(6)
