@@ -632,7 +632,7 @@ class SilhouetteTracker:
                 if cfg.track_refine_steps or cfg.track_palm_turns:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
-                res = res.first(cfg.kept_candidates)  # every frame reports as many
+            res = res.first(cfg.kept_candidates)  # every frame reports as many
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)
