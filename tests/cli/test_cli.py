@@ -199,6 +199,24 @@ def test_killed_fit_resumes_to_the_same_files(tmp_path, keypoint_set):
     assert not list(part.glob(".*tmp"))  # no temporary file left behind
 
 
+def test_a_resumed_fit_removes_a_killed_writers_temporaries(tmp_path, keypoint_set):
+    """kill -9 between a temporary's creation and its rename leaves it behind (the kill
+    test above lands there only by chance): the next fit into the folder removes it."""
+    from torchhand.fitting.dataset import fit_dataset
+    from torchhand.io.config import FitConfig
+
+    cfg = FitConfig(model="five_finger", batch=2)
+    out = tmp_path / "res"
+    fit_dataset([keypoint_set], out, cfg)
+    stale = [out / ".summary.json.64zigmrb.tmp", out / ".seq_000.npz.k2j4l9q.tmp"]
+    for p in stale:
+        p.write_text("half written")
+    before = _npz_files(out)
+    s = fit_dataset([keypoint_set], out, cfg)  # everything done: only the sweep runs
+    assert s["skipped"] == 5 and s["fitted_now"] == 0 and _npz_files(out) == before
+    assert not any(p.exists() for p in stale) and not list(out.glob(".*tmp"))
+
+
 def test_ctrl_c_exits_130_and_keeps_finished(tmp_path, keypoint_set):
     out = tmp_path / "int"
     p = subprocess.Popen(_fit_cmd(keypoint_set, out), stdout=subprocess.DEVNULL,

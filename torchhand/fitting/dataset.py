@@ -4,7 +4,7 @@ The sequences are put in name order and cut into fixed chunks of ``config.batch`
 the unit of work (one batched fit) wherever it runs. After a chunk, each of its sequences'
 files is written atomically, then ``summary.json``. A fit started again with the same
 arguments skips every sequence whose file exists, so an interrupted fit (Ctrl-C, kill -9) loses
-nothing finished. A sequence that cannot be read or fitted is recorded as failed in the
+nothing finished (and removes the temporary file a kill mid-write left behind). A sequence that cannot be read or fitted is recorded as failed in the
 summary with a one-line reason; the others go on. Results do not depend on how sequences are
 chunked (:func:`torchhand.fitting.fit` keeps a sequence's numbers independent of its batch), so
 a resumed or sharded fit writes the same files as an uninterrupted one (bit for bit at the same
@@ -234,6 +234,10 @@ def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig
                              f"{h}; see its config.yaml); expected the same config to resume, "
                              f"or a new --out folder")
     out.mkdir(parents=True, exist_ok=True)
+    # a fit killed mid-write (kill -9) leaves its hidden temporary behind; a folder has one fit
+    # at a time, so any found now is such a leftover
+    for stale in out.glob(".*.tmp"):
+        stale.unlink(missing_ok=True)
     summary = read_summary(out)
     dump_config(cfg, out / "config.yaml")
     summary.update({"format": 1, "model": load_model(cfg.model).name, "config_hash": h})
