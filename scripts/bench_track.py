@@ -15,8 +15,8 @@ refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B2
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
 ``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
 costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by the search and
-after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32), ``rows``. ``--workers``
-runs the feature extraction in worker processes (on 2 cores they compete with the coarse
+after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32), ``rows``.
+``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with the coarse
 stage's threads and gained nothing).
 """
 

@@ -194,7 +194,8 @@ def test_coarse_result_first_trims_or_fills_with_copies_never_preferred():
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(2, 3, 5, generator=g, dtype=F64)
-    s, e = torch.tensor([[3.0, 2.0, 1.0], [0.0, -1.0, -2.0]], dtype=F64), torch.rand(2, 3, dtype=F64)
+    s = torch.tensor([[3.0, 2.0, 1.0], [0.0, -1.0, -2.0]], dtype=F64)
+    e = torch.rand(2, 3, dtype=F64)
     res = CoarseResult(x, s, e, torch.tensor([7, 9]))
     two = res.first(2)
     assert torch.equal(two.x, x[:, :2]) and torch.equal(two.log_score, s[:, :2])

@@ -4,8 +4,9 @@ The sequences are put in name order and cut into fixed chunks of ``config.batch`
 the unit of work (one batched fit) wherever it runs. After a chunk, each of its sequences'
 files is written atomically, then ``summary.json``. A fit started again with the same
 arguments skips every sequence whose file exists, so an interrupted fit (Ctrl-C, kill -9) loses
-nothing finished (and removes the temporary file a kill mid-write left behind). A sequence that cannot be read or fitted is recorded as failed in the
-summary with a one-line reason; the others go on. Results do not depend on how sequences are
+nothing finished (and removes the temporary file a kill mid-write left behind). A sequence
+that cannot be read or fitted is recorded as failed in the summary with a one-line reason; the
+others go on. Results do not depend on how sequences are
 chunked (:func:`torchhand.fitting.fit` keeps a sequence's numbers independent of its batch), so
 a resumed or sharded fit writes the same files as an uninterrupted one (bit for bit at the same
 torch thread count; other thread counts move the last bits only).
