@@ -29,8 +29,8 @@ from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
                                 project_to_constraints)
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.proposals import FingerProposals
-from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search, merge,
-                            palm_turns, subset_target)
+from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, _joint_distance,
+                            block_search, merge, palm_turns, subset_target)
 from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
@@ -185,6 +185,13 @@ class PipelineConfig:
     32 and 48 of one that keeps 16 (``coarse.keep``) 0.933 / 0.937, in the same time within
     the machine's noise. The recall of the best 8 of them rose too (0.835 -> 0.861: the
     carried candidates help the search), as did joint RMSE (5.16 -> 5.10°)."""
+    track_keep_prediction: bool = True
+    """tracked frames: the most probable hypothesis' prediction, pulled into the constraints,
+    takes the last kept candidate's place where no kept candidate is within
+    ``coarse.distinct_deg`` of it. A silhouette that shows a part poorly (a finger hidden
+    behind the palm, one seen end-on) is fitted better by poses that fold or hide that part
+    than by the true one, so the search's candidates all leave the truth where the motion
+    still holds it."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -222,6 +229,9 @@ class PipelineConfig:
         if not isinstance(self.track_carry, bool):
             raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
                              f"{self.track_carry!r}")
+        if not isinstance(self.track_keep_prediction, bool):
+            raise ValueError(f"PipelineConfig.track_keep_prediction: expected true or false, "
+                             f"got {self.track_keep_prediction!r}")
         if not isinstance(self.track_refine_prior, bool):
             raise ValueError(f"PipelineConfig.track_refine_prior: expected true or false, got "
                              f"{self.track_refine_prior!r}")
@@ -465,6 +475,25 @@ class SilhouetteTracker:
                                    steps=self.config.track_refine_steps,
                                    keep=self.config.kept_candidates)
 
+    def _keep_prediction(self, res: CoarseResult, predicted: Tensor, target) -> CoarseResult:
+        """``res`` with ``predicted`` (B, n), pulled into the constraints, in its last slot
+        wherever no kept candidate is within ``coarse.distinct_deg`` of it; re-sorted."""
+        c = self.config.coarse
+        p = project_to_constraints(self.model, predicted[:, None].to(res.x.dtype))  # (B, 1, n)
+        near = _joint_distance(res.x, p, self.matcher._joints.to(p.device)) \
+            < math.radians(max(c.distinct_deg, 1e-6))  # (B, K)
+        put = ~near.any(1)
+        if not bool(put.any()):
+            return res
+        with torch.no_grad():
+            e = self.matcher.energy(p, target)[:, 0]
+        x, s, en = res.x.clone(), res.log_score.clone(), res.energy.clone()
+        x[put, -1] = p[put, 0]
+        s[put, -1] = -e[put] / c.temperature
+        en[put, -1] = e[put]
+        order = s.argsort(dim=1, descending=True, stable=True)
+        return CoarseResult(x, s, en, res.evaluated).take(order)
+
     def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator
                     ) -> CoarseResult:
         """``track_palm_turns`` turns of the hand around ``centre`` (B, n), fingers re-fitted."""
@@ -633,6 +662,8 @@ class SilhouetteTracker:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
             res = res.first(cfg.kept_candidates)  # every frame reports as many
+            if t > 0 and cfg.track_keep_prediction:
+                res = self._keep_prediction(res, pm, target)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

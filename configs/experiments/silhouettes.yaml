@@ -286,6 +286,10 @@ pipeline:
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true
+  # tracked frames: the most probable hypothesis' prediction takes the last kept candidate's
+  # place where no kept one is within coarse.distinct_deg of it (a silhouette that shows a
+  # part poorly, e.g. a finger hidden behind the palm, is fitted better by poses that hide it).
+  track_keep_prediction: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

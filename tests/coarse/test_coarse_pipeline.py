@@ -398,7 +398,8 @@ def test_every_frame_reports_kept_candidates(model, clip):
 
     _, masks = clip
     m = torch.from_numpy(masks[:2])
-    bare = replace(_small_config(), track_refine_steps=0, track_palm_turns=0)
+    bare = replace(_small_config(), track_refine_steps=0, track_palm_turns=0,
+                   track_keep_prediction=False)
     out = SilhouetteTracker(model, bare).track(m)
     assert out.candidates.shape == (2, 4, 6, model.n)
     # tracked frames: 4 from the search, then copies of the 4th
@@ -431,6 +432,39 @@ def test_carried_candidates_move_with_the_prediction(model, clip):
     torch.testing.assert_close(moved, want)
     torch.testing.assert_close(moved[:, 0, L.pose], pred[:, L.pose])  # the estimate itself
     assert model.constraints.violation(moved.reshape(-1, model.n).numpy()).max() < 1e-6
+
+
+def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(model, clip):
+    """``track_keep_prediction``: where every kept candidate is farther than
+    ``coarse.distinct_deg`` from the prediction, the prediction (pulled into the constraints)
+    replaces the last candidate, with its own energy and score, and the set is sorted best
+    first again; where one is near, nothing changes."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, masks = clip
+    L = model.layout
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64"))
+    target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
+    truth = x[:, 1]
+    kept = truth[:, None].repeat(1, 4, 1)
+    kept[:, :, L.theta.start + 1] += torch.deg2rad(torch.tensor([6.0, 12.0, 18.0, 24.0],
+                                                                  dtype=F64))
+    e = tr.matcher.energy(kept, target)
+    res = CoarseResult(kept, -e / tr.config.coarse.temperature, e, torch.zeros(3))
+    pred = truth.clone()
+    pred[:, L.theta.start + 2] = -0.2  # outside its joint range: pulled in
+    out = tr._keep_prediction(res, pred, target)
+    p = project_to_constraints(model, pred[:, None])  # (3, 1, n)
+    slot = (out.x - p).abs().amax(-1) < 1e-12  # (3, 4): where the prediction went
+    assert (slot.sum(1) == 1).all()
+    torch.testing.assert_close(out.energy[slot], tr.matcher.energy(p, target)[:, 0])
+    assert (out.log_score[:, :-1] >= out.log_score[:, 1:]).all()  # best first
+    others = out.x[~slot].reshape(3, 3, -1)  # the best three of the four, in order
+    torch.testing.assert_close(others, kept[:, :3])
+    near = tr._keep_prediction(res, kept[:, 2] + 0.01, target)  # 0.6° from a kept one
+    assert torch.equal(near.x, res.x) and torch.equal(near.energy, res.energy)
+    with pytest.raises(ValueError, match="PipelineConfig.track_keep_prediction"):
+        PipelineConfig(track_keep_prediction=1)
 
 
 def test_blank_and_bad_masks(model):
