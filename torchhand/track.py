@@ -134,13 +134,14 @@ class PipelineConfig:
     """where the features see a forearm (the silhouette runs on past a narrowing and out of
     the image), its pixels beyond the wrist are cleared before the coarse match and the
     outline update (:func:`~torchhand.features.cut_forearm`): the model ends at the wrist."""
-    track_refine_steps: int = 16
+    track_refine_steps: int = 24
     """tracked frames: Adam steps of the coarse energy on the kept candidates after the
     search (0: none; the first frame has ``coarse.refine_steps``). Random draws seldom land
     within a few degrees on every joint at once; the gradient takes them there. In the
     silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps of the energy
     alone give candidate recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 /
-    1.9 / 2.2 / 3.2× the time. ``coarse.compiled`` makes the steps 1.5–2× cheaper (73 against
+    1.9 / 2.2 / 3.2× the time; with 32 candidates kept, the palm turns and the prediction
+    kept, 16 / 24 steps gave 0.953 / 0.970 at 302 / 348 s. ``coarse.compiled`` makes the steps 1.5–2× cheaper (73 against
     48 ms for 256 hands; 628 against 307 ms for 2,048 at 1 thread)."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores

@@ -133,8 +133,8 @@ pipeline:
     min_quat_std: 0.02
     # the first frame's gradient steps on the kept candidates (0: none; tracked frames have
     # track_refine_steps). Once per sequence: 32 instead of 6 took the first frame's candidate
-    # recall 0.15 -> 0.41 and the joint RMSE 6.43 -> 6.20 deg.
-    refine_steps: 32
+    # recall 0.15 -> 0.41, and 96 instead of 32 took it 0.44 -> 0.66 (40 seeds per user).
+    refine_steps: 96
     # refinement step sizes: px of wrist position, degrees of joint angle, quaternion units
     # (refine_lr_deg, refine_lr_quat).
     refine_lr_px: 1.0
@@ -261,8 +261,9 @@ pipeline:
   redetect_margin: 0.03
   # tracked frames: Adam steps of the coarse energy on the kept candidates after the search
   # (0: none): random draws seldom land within a few degrees on every joint at once. 16
-  # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper).
-  track_refine_steps: 16
+  # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper);
+  # 24 instead of 16, with 32 kept: 0.953 -> 0.970 at 1.15x the time (16 seeds per user).
+  track_refine_steps: 24
   # the refinement descends the posterior the search scores its draws by (the energy's
   # log-likelihood plus the search prior around the prediction) instead of the energy alone:
   # a better shape (r13 error 2.27 / 1.48 -> 1.51 / 1.51 px) but a track found wrong at the

@@ -56,13 +56,17 @@ class CoarseConfig:
     min_translation_std: float = 3.0
     min_angle_std_deg: float = 10.0
     min_quat_std: float = 0.02
-    refine_steps: int = 32
+    refine_steps: int = 96
     """the first frame's gradient steps on the kept candidates (0: none; tracked frames have
     ``PipelineConfig.track_refine_steps``). Once per sequence, so cheap: in the silhouette
     experiment (100 seeds per user) 32 instead of 6 took the first frame's candidate recall
     from 0.15 to 0.41, the whole run's from 0.718 to 0.731 and its joint RMSE from 6.43 to
-    6.20°, in the same wall time within noise (647 against 646 s); more starts and rounds of
-    the first frame's search on top (8, 3) gave nothing more."""
+    6.20°, in the same wall time within noise (647 against 646 s). With 32 candidates kept,
+    96 instead of 32 took the first frame's recall from 0.44 to 0.66 (40 seeds per user,
+    0.7 s more per sequence at 1 thread; 192: 0.66). More starts, rounds and candidates of
+    the first frame's search (8, 3, 8,192) gave 0.55 alone, and beside the 96 0.71 on the
+    first frame but nothing over the run (16 seeds per user: 0.948 against 0.953); steps
+    shrinking over the refinement did worse (0.55: the full steps explore)."""
     refine_lr_px: float = 1.0
     refine_lr_deg: float = 2.0
     refine_lr_quat: float = 0.01
