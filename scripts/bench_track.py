@@ -15,7 +15,9 @@ refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B2
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
 ``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
 costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by the search and
-after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32), ``rows``.
+after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32),
+``track_fps_steps16_B1``, ``track_fps_steps16_B256`` (16 gradient steps on the tracked
+frames instead of 24: what the 8 more cost), ``rows``. ``--variants`` measures only some.
 ``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with the coarse
 stage's threads and gained nothing).
 """
@@ -66,6 +68,9 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
             "stage_seconds": stages[i]}
 
 
+VARIANTS = ("default", "steps16", "kept8", "no_turns", "no_refine", "compiled")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", required=True)
@@ -75,7 +80,13 @@ def main(argv=None) -> int:
                     help="feature worker processes (FeatureConfig.workers; 0: one per CPU)")
     ap.add_argument("--no-compiled", action="store_true",
                     help="skip the rows with the compiled coarse kernel")
+    ap.add_argument("--variants", nargs="+", metavar="NAME",
+                    help=f"measure only these ({', '.join(VARIANTS)}; default: all)")
     a = ap.parse_args(argv)
+    unknown = sorted(set(a.variants or ()) - set(VARIANTS))
+    if unknown:
+        ap.error(f"--variants: unknown {', '.join(unknown)}; expected some of "
+                 f"{', '.join(VARIANTS)}")
     torch.set_num_threads(a.threads)
     model = load_model("two_finger")
     cfg = PipelineConfig(features=dataclasses.replace(PipelineConfig().features,
@@ -86,11 +97,14 @@ def main(argv=None) -> int:
     # and keeping 8 candidates, in the search and after the refinement: what 16 and 32 cost
     kept8 = dataclasses.replace(cfg, kept_candidates=8,
                                 coarse=dataclasses.replace(cfg.coarse, keep=8))
-    variants = {"default": cfg, "kept8": kept8, "no_turns": no_turns,
+    variants = {"default": cfg, "steps16": dataclasses.replace(cfg, track_refine_steps=16),
+                "kept8": kept8, "no_turns": no_turns,
                 "no_refine": dataclasses.replace(no_turns, track_refine_steps=0)}
     if not a.no_compiled:
         variants["compiled"] = dataclasses.replace(
             cfg, coarse=dataclasses.replace(cfg.coarse, compiled=True))
+    if a.variants:
+        variants = {k: v for k, v in variants.items() if k in a.variants}
     frames, repeats = (3, 1) if a.quick else (5, 3)
     rows, out = [], {}
     for name, c in variants.items():

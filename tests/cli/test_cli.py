@@ -259,3 +259,13 @@ def test_bench_and_help(tmp_path, capsys):
     for cmd in ("demo", "synth", "fit", "eval", "plot", "bench"):
         rc, so, se = _run(capsys, cmd, "--help")
         assert rc == 0 and "--quiet" in so, cmd
+
+
+def test_bench_track_names_an_unknown_variant():
+    """``scripts/bench_track.py --variants`` refuses a name it does not measure, before any
+    work, and says which names it has."""
+    script = Path(__file__).resolve().parents[2] / "scripts" / "bench_track.py"
+    r = subprocess.run([sys.executable, str(script), "--json", "unused.json",
+                        "--variants", "default", "nope"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "--variants: unknown nope" in r.stderr and "steps16" in r.stderr
