@@ -18,8 +18,8 @@ costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by t
 after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32),
 ``track_fps_steps16_B1``, ``track_fps_steps16_B256`` (16 gradient steps on the tracked
 frames instead of 24: what the 8 more cost), ``rows``. ``--variants`` measures only some.
-``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with the coarse
-stage's threads and gained nothing).
+``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with
+the coarse stage's threads and gained nothing).
 """
 
 from __future__ import annotations
