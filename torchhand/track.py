@@ -141,8 +141,9 @@ class PipelineConfig:
     silhouette experiment (16 seeds per user) 0 / 6 / 12 / 16 / 24 / 48 steps of the energy
     alone give candidate recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 /
     1.9 / 2.2 / 3.2× the time; with 32 candidates kept, the palm turns and the prediction
-    kept, 16 / 24 steps gave 0.953 / 0.970 at 302 / 348 s. ``coarse.compiled`` makes the steps 1.5–2× cheaper (73 against
-    48 ms for 256 hands; 628 against 307 ms for 2,048 at 1 thread)."""
+    kept, 16 / 24 steps gave 0.953 / 0.970 at 302 / 348 s (``scripts/bench_track.py``,
+    B = 256: 11.3 / 7.8 frames/s, 1.45×). ``coarse.compiled`` makes the steps 1.5–2× cheaper
+    (73 against 48 ms for 256 hands; 628 against 307 ms for 2,048 at 1 thread)."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the log prior of the
@@ -620,6 +621,7 @@ class SilhouetteTracker:
         hs = self._with_bias_gain(hs)
         for t in range(T):
             t0 = time.perf_counter()
+            pm = None  # the most probable hypothesis' prediction, on a tracked frame
             feats = pending.result()
             if t + 1 < T:
                 pending = workers.submit(masks[:, t + 1])
@@ -663,7 +665,7 @@ class SilhouetteTracker:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
             res = res.first(cfg.kept_candidates)  # every frame reports as many
-            if t > 0 and cfg.track_keep_prediction:
+            if pm is not None and cfg.track_keep_prediction:
                 res = self._keep_prediction(res, pm, target)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],

@@ -467,6 +467,29 @@ def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(mod
         PipelineConfig(track_keep_prediction=1)
 
 
+def test_a_continued_track_keeps_the_prediction_from_its_first_frame(model, clip):
+    """Continuing from a belief (``initial``), the first frame is a tracked frame: one of its
+    kept candidates is within ``coarse.distinct_deg`` of the most probable hypothesis'
+    prediction, every frame on."""
+    from torchhand.coarse.search import _joint_distance
+    from torchhand.tracker.hypotheses import HypothesisSet
+
+    x, masks = clip
+    L = model.layout
+    cfg = _small_config()
+    tr = SilhouetteTracker(model, cfg)
+    pose = x[:, 0, L.pose].float().clone()
+    pose[:, L.theta.start + 1] += math.radians(25)  # a belief the silhouette disagrees with
+    mean, cov = initial_belief(model, pose, model.rough_shape().float(), cfg.tracker)
+    hs = HypothesisSet.from_belief(mean, cov, cfg.tracker.hypotheses)
+    out = tr.track(torch.from_numpy(masks[:, 1:]), initial=hs)
+    pred = tr.filter.predict(hs)
+    pm = pred.mean[torch.arange(3), pred.best]
+    pm = project_to_constraints(model, pm[:, None])
+    d = _joint_distance(out.candidates[:, 0], pm, torch.arange(L.theta.start, L.theta.stop))
+    assert (d.amin(1) < math.radians(cfg.coarse.distinct_deg)).all()
+
+
 def test_blank_and_bad_masks(model):
     tr = SilhouetteTracker(model, _small_config())
     blank = torch.zeros(2, 2, 60, 80, dtype=torch.uint8)
