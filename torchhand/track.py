@@ -482,8 +482,9 @@ class SilhouetteTracker:
         wherever no kept candidate is within ``coarse.distinct_deg`` of it; re-sorted."""
         c = self.config.coarse
         p = project_to_constraints(self.model, predicted[:, None].to(res.x.dtype))  # (B, 1, n)
-        near = _joint_distance(res.x, p, self.matcher._joints.to(p.device)) \
-            < math.radians(max(c.distinct_deg, 1e-6))  # (B, K)
+        th = self.model.layout.theta
+        joints = torch.arange(th.start, th.stop, device=p.device)
+        near = _joint_distance(res.x, p, joints) < math.radians(max(c.distinct_deg, 1e-6))
         put = ~near.any(1)
         if not bool(put.any()):
             return res
