@@ -29,8 +29,8 @@ from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
                                 project_to_constraints)
 from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
 from .coarse.proposals import FingerProposals
-from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, _joint_distance,
-                            block_search, merge, palm_turns, subset_target)
+from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
+                            joint_distance, merge, palm_turns, subset_target)
 from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
@@ -484,7 +484,7 @@ class SilhouetteTracker:
         p = project_to_constraints(self.model, predicted[:, None].to(res.x.dtype))  # (B, 1, n)
         th = self.model.layout.theta
         joints = torch.arange(th.start, th.stop, device=p.device)
-        near = _joint_distance(res.x, p, joints) < math.radians(max(c.distinct_deg, 1e-6))
+        near = joint_distance(res.x, p, joints) < math.radians(max(c.distinct_deg, 1e-6))
         put = ~near.any(1)
         if not bool(put.any()):
             return res

@@ -471,7 +471,7 @@ def test_a_continued_track_keeps_the_prediction_from_its_first_frame(model, clip
     """Continuing from a belief (``initial``), the first frame is a tracked frame: one of its
     kept candidates is within ``coarse.distinct_deg`` of the most probable hypothesis'
     prediction, every frame on."""
-    from torchhand.coarse.search import _joint_distance
+    from torchhand.coarse.search import joint_distance
     from torchhand.tracker.hypotheses import HypothesisSet
 
     x, masks = clip
@@ -486,7 +486,7 @@ def test_a_continued_track_keeps_the_prediction_from_its_first_frame(model, clip
     pred = tr.filter.predict(hs)
     pm = pred.mean[torch.arange(3), pred.best]
     pm = project_to_constraints(model, pm[:, None])
-    d = _joint_distance(out.candidates[:, 0], pm, torch.arange(L.theta.start, L.theta.stop))
+    d = joint_distance(out.candidates[:, 0], pm, torch.arange(L.theta.start, L.theta.stop))
     assert (d.amin(1) < math.radians(cfg.coarse.distinct_deg)).all()
 
 

@@ -23,7 +23,7 @@ from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
 from .candidates import normal_draws, pose_index, project_to_constraints
 
-__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "downsample_masks"]
+__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "joint_distance", "downsample_masks"]
 
 
 @dataclass(frozen=True)
@@ -151,7 +151,7 @@ def downsample_masks(masks: Tensor, scale: float) -> Tensor:
     return (Fn.avg_pool2d(m[:, None], f)[:, 0] > 0.5).float()
 
 
-def _joint_distance(a: Tensor, b: Tensor, cols: Tensor) -> Tensor:
+def joint_distance(a: Tensor, b: Tensor, cols: Tensor) -> Tensor:
     """max |Δθ| (rad, wrapped) over joint entries ``cols`` of (..., n) states."""
     return wrap_angle(a[..., cols] - b[..., cols]).abs().amax(-1)
 
@@ -177,7 +177,7 @@ def distinct_top(x: Tensor, score: Tensor, K: int, radius: float, cols: Tensor) 
         i = torch.where(exhausted, rank.masked_fill(taken, N).argmin(1), free.argmax(1))
         picks.append(i)
         taken[ar, i] = True
-        near = _joint_distance(x, x[ar, i][:, None], cols) < radius  # (B, N)
+        near = joint_distance(x, x[ar, i][:, None], cols) < radius  # (B, N)
         free = free.masked_fill(near | taken, -math.inf)
     idx = torch.stack(picks, 1)
     return idx.gather(1, rank.gather(1, idx).argsort(dim=1))
