@@ -23,7 +23,8 @@ from ..model.hand import HandModel
 from ..render.score import Target, prepare_target, silhouette_energy
 from .candidates import normal_draws, pose_index, project_to_constraints
 
-__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "joint_distance", "downsample_masks"]
+__all__ = ["CoarseConfig", "CoarseResult", "CoarseMatcher", "distinct_top", "joint_distance",
+           "downsample_masks"]
 
 
 @dataclass(frozen=True)
