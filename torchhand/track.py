@@ -170,7 +170,9 @@ class PipelineConfig:
     does redrawing the palm or the fingers alone. Silhouette experiment, 100 seeds per user:
     candidate recall 0.773 / 0.797 -> 0.819 / 0.824, joint RMSE 6.07 / 5.98 -> 6.00 / 5.72°,
     at ~2.5× the coarse stage's time (``scripts/bench_track.py``, B = 256: 21.8 -> 8.5
-    frames/s); 0 where speed matters more."""
+    frames/s); 0 where speed matters more. With the refinement ending at its best iterate
+    (``coarse.refine_best_iterate``) and every hypothesis' prediction kept, they still give
+    0.955 -> 0.968 (32 seeds of the larger user) at 1.8× the wall time."""
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""
@@ -187,13 +189,15 @@ class PipelineConfig:
     32 and 48 of one that keeps 16 (``coarse.keep``) 0.933 / 0.937, in the same time within
     the machine's noise. The recall of the best 8 of them rose too (0.835 -> 0.861: the
     carried candidates help the search), as did joint RMSE (5.16 -> 5.10°)."""
-    track_keep_prediction: bool = True
-    """tracked frames: the most probable hypothesis' prediction, pulled into the constraints,
-    takes the last kept candidate's place where no kept candidate is within
-    ``coarse.distinct_deg`` of it. A silhouette that shows a part poorly (a finger hidden
-    behind the palm, one seen end-on) is fitted better by poses that fold or hide that part
-    than by the true one, so the search's candidates all leave the truth where the motion
-    still holds it."""
+    track_keep_predictions: bool = True
+    """tracked frames: each live hypothesis' prediction, pulled into the constraints, takes one
+    of the last kept candidates' places where neither a kept candidate nor a more probable
+    hypothesis' prediction is within ``coarse.distinct_deg`` of it. A silhouette that shows a
+    part poorly (a finger hidden behind the palm, one seen end-on) is fitted better by poses
+    that fold or hide that part than by the true one, so the search's candidates all leave the
+    truth where the motion still holds it; and where the hypotheses disagree (mirror-depth
+    branches), the truth is often a less probable one (32 seeds of the larger user: recall
+    0.961 -> 0.968 over the most probable one's alone)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -231,9 +235,9 @@ class PipelineConfig:
         if not isinstance(self.track_carry, bool):
             raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
                              f"{self.track_carry!r}")
-        if not isinstance(self.track_keep_prediction, bool):
-            raise ValueError(f"PipelineConfig.track_keep_prediction: expected true or false, "
-                             f"got {self.track_keep_prediction!r}")
+        if not isinstance(self.track_keep_predictions, bool):
+            raise ValueError(f"PipelineConfig.track_keep_predictions: expected true or false, "
+                             f"got {self.track_keep_predictions!r}")
         if not isinstance(self.track_refine_prior, bool):
             raise ValueError(f"PipelineConfig.track_refine_prior: expected true or false, got "
                              f"{self.track_refine_prior!r}")
@@ -477,23 +481,37 @@ class SilhouetteTracker:
                                    steps=self.config.track_refine_steps,
                                    keep=self.config.kept_candidates)
 
-    def _keep_prediction(self, res: CoarseResult, predicted: Tensor, target) -> CoarseResult:
-        """``res`` with ``predicted`` (B, n), pulled into the constraints, in its last slot
-        wherever no kept candidate is within ``coarse.distinct_deg`` of it; re-sorted."""
+    def _keep_predictions(self, res: CoarseResult, hs: HypothesisSet, target) -> CoarseResult:
+        """``res`` with the predictions of the live hypotheses of ``hs`` (B, H slots), pulled
+        into the constraints, in its last slots, most probable last: each where neither a kept
+        candidate nor a more probable prediction is within ``coarse.distinct_deg`` of it;
+        re-sorted."""
         c = self.config.coarse
-        p = project_to_constraints(self.model, predicted[:, None].to(res.x.dtype))  # (B, 1, n)
+        B, K, n = res.x.shape
+        order = hs.log_weight.argsort(dim=1, descending=True, stable=True)  # (B, H), live first
+        live = hs.active.gather(1, order)
+        p = project_to_constraints(self.model, hs.mean.gather(
+            1, order[..., None].expand(-1, -1, n)).to(res.x.dtype))  # (B, H, n)
+        H = p.shape[1]
         th = self.model.layout.theta
         joints = torch.arange(th.start, th.stop, device=p.device)
-        near = joint_distance(res.x, p, joints) < math.radians(max(c.distinct_deg, 1e-6))
-        put = ~near.any(1)
+        r = math.radians(max(c.distinct_deg, 1e-6))
+        near = (joint_distance(res.x[:, None], p[:, :, None], joints) < r).any(-1)  # (B, H)
+        earlier = torch.ones(H, H, dtype=torch.bool, device=p.device).tril(-1)
+        copy = ((joint_distance(p[:, :, None], p[:, None], joints) < r) & earlier).any(-1)
+        put = live & ~near & ~copy
         if not bool(put.any()):
             return res
         with torch.no_grad():
-            e = self.matcher.energy(p, target)[:, 0]
+            e = self.matcher.energy(p, target)  # (B, H)
+        slot = K - put.long().cumsum(1)  # the j-th placed one takes the j-th place from the end
+        bi, hi = put.nonzero(as_tuple=True)
+        fits = slot[bi, hi] >= 0  # more predictions than places: the most probable
+        bi, hi = bi[fits], hi[fits]
         x, s, en = res.x.clone(), res.log_score.clone(), res.energy.clone()
-        x[put, -1] = p[put, 0]
-        s[put, -1] = -e[put] / c.temperature
-        en[put, -1] = e[put]
+        x[bi, slot[bi, hi]] = p[bi, hi]
+        s[bi, slot[bi, hi]] = -e[bi, hi] / c.temperature
+        en[bi, slot[bi, hi]] = e[bi, hi]
         order = s.argsort(dim=1, descending=True, stable=True)
         return CoarseResult(x, s, en, res.evaluated).take(order)
 
@@ -666,8 +684,8 @@ class SilhouetteTracker:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
             res = res.first(cfg.kept_candidates)  # every frame reports as many
-            if pm is not None and cfg.track_keep_prediction:
-                res = self._keep_prediction(res, pm, target)
+            if pm is not None and cfg.track_keep_predictions:
+                res = self._keep_predictions(res, hs, target)
             t2 = time.perf_counter()
             sobs = SilhouetteObservations.build(self.model, self.table, feats, res.x[:, 0],
                                                 cfg.observation)

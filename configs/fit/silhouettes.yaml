@@ -132,6 +132,10 @@ silhouettes:
     refine_lr_px: 1.0
     refine_lr_deg: 2.0
     refine_lr_quat: 0.01
+    # each refined candidate ends at the best iterate it visited, not the last (Adam's constant
+    # steps jitter about a minimum by up to a step; 32 seeds of r13 = 40: recall 0.955 -> 0.961,
+    # r13 error 1.58 -> 0.90 px, at no cost).
+    refine_best_iterate: true
     # degrees: kept candidates differ by at least this on some joint angle (0: no such rule);
     # a near copy of a better one gives its place to the next best. The silhouette energy is
     # flat along some joints, so fits spread along that valley say more than copies of one.
@@ -279,10 +283,12 @@ silhouettes:
   # where the features see a forearm, clear it beyond the wrist before the coarse match and
   # the outline update (the model ends at the wrist).
   cut_forearm: true
-  # tracked frames: the most probable hypothesis' prediction takes the last kept candidate's
-  # place where no kept one is within coarse.distinct_deg of it (a silhouette that shows a
-  # part poorly, e.g. a finger hidden behind the palm, is fitted better by poses that hide it).
-  track_keep_prediction: true
+  # tracked frames: each live hypothesis' prediction takes one of the last kept candidates'
+  # places where neither a kept one nor a more probable hypothesis' prediction is within
+  # coarse.distinct_deg of it (a silhouette that shows a part poorly, e.g. a finger hidden
+  # behind the palm, is fitted better by poses that hide it; where the mirror-depth branches
+  # disagree, the truth is often a less probable one).
+  track_keep_predictions: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

@@ -253,7 +253,10 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     x, _ = clip
     L = model.layout
     tr, tgt, c, e = _perturbed_candidates(model, clip)
-    tr.config = replace(tr.config, kept_candidates=c.shape[1])  # as many as start
+    # as many as start; the last iterate (the prior's pull, not the iterate rule, is tested)
+    tr.config = replace(tr.config, kept_candidates=c.shape[1],
+                        coarse=replace(tr.config.coarse, refine_best_iterate=False))
+    tr.matcher.config = tr.config.coarse
     cov = torch.diag_embed(torch.full((3, model.n), math.radians(1) ** 2, dtype=F64))
     centre = x[:, 2].clone()
     centre[:, L.theta] += math.radians(6)
@@ -268,6 +271,45 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     alone = tr._refine_tracked(res0, tgt, None)
     off = lambda v: (v[..., L.theta] - centre[:, None, L.theta]).abs().mean()  # noqa: E731
     assert float(off(with_prior.x)) < 0.5 * float(off(alone.x))
+
+
+def test_refinement_ends_at_the_best_iterate(model, clip, monkeypatch):
+    """With ``refine_best_iterate`` each candidate ends where its energy was lowest along
+    Adam's path: at the best of the k-step last-iterate refinements (k = 0..S; Adam is
+    deterministic, so a k-step run ends at the path's k-th iterate), and no higher than the
+    S-step last iterate. The final projection into the constraints is left out (identity), so
+    that a k-step run's result is the iterate itself."""
+    from dataclasses import replace
+
+    import torchhand.coarse.search as search
+
+    monkeypatch.setattr(search, "project_to_constraints", lambda model, x: x)
+    x, masks = clip
+    L = model.layout
+    cfg = CoarseConfig(distinct_deg=0.0)
+    last = CoarseMatcher(model, replace(cfg, refine_best_iterate=False))
+    best = CoarseMatcher(model, cfg)
+    tgt = last.target(torch.from_numpy(masks[:, 2]), F64)
+    c = x[:, 2, None].repeat(1, 2, 1)  # (3, 2, n)
+    c[..., L.theta] += math.radians(8) * torch.randn(c[..., L.theta].shape, dtype=F64,
+                                                     generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        e0 = last.energy(c, tgt)
+    res0 = search.CoarseResult(c, -e0 / cfg.temperature, e0, torch.full((3,), 2))
+    S = 24  # the tracked frames' steps
+    # the energies along both candidates' paths, (3, S + 1, 2); a k-step run re-sorts its two
+    # and falls back to a start where its k-th iterate is worse (such an iterate is never
+    # the path's best, which is no worse than the start), so the pair is compared as a whole
+    es = torch.stack([e0] + [last.refine(res0, tgt, steps=k).energy for k in range(1, S + 1)],
+                     1)
+    got = best.refine(res0, tgt, steps=S)
+    final = last.refine(res0, tgt, steps=S)
+    # the best candidate of each sequence: the lowest energy anywhere on the two paths
+    torch.testing.assert_close(got.energy[:, 0], es.flatten(1).amin(1))
+    with torch.no_grad():
+        torch.testing.assert_close(got.energy, best.energy(got.x, tgt))
+    assert (got.energy.sum(1) <= final.energy.sum(1) + 1e-12).all()
+    assert bool((got.energy.sum(1) < final.energy.sum(1) - 1e-6).any())  # the rule does work
 
 
 def test_correspondence_at_the_true_pose(model, clip):
@@ -399,7 +441,7 @@ def test_every_frame_reports_kept_candidates(model, clip):
     _, masks = clip
     m = torch.from_numpy(masks[:2])
     bare = replace(_small_config(), track_refine_steps=0, track_palm_turns=0,
-                   track_keep_prediction=False)
+                   track_keep_predictions=False)
     out = SilhouetteTracker(model, bare).track(m)
     assert out.candidates.shape == (2, 4, 6, model.n)
     # tracked frames: 4 from the search, then copies of the 4th
@@ -434,11 +476,22 @@ def test_carried_candidates_move_with_the_prediction(model, clip):
     assert model.constraints.violation(moved.reshape(-1, model.n).numpy()).max() < 1e-6
 
 
+def _hypotheses(means, weights):
+    """A HypothesisSet of (B, H, n) means, (H,) weights (0: an inactive slot), unit cov."""
+    from torchhand.tracker.hypotheses import HypothesisSet
+
+    B, H, n = means.shape
+    w = torch.tensor(weights, dtype=F64).expand(B, -1)
+    logw = torch.where(w > 0, w.clamp(min=1e-300).log(), -math.inf)
+    return HypothesisSet(means, torch.eye(n, dtype=F64).expand(B, H, n, n).clone(), w > 0,
+                         logw - logw.logsumexp(1, keepdim=True))
+
+
 def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(model, clip):
-    """``track_keep_prediction``: where every kept candidate is farther than
-    ``coarse.distinct_deg`` from the prediction, the prediction (pulled into the constraints)
-    replaces the last candidate, with its own energy and score, and the set is sorted best
-    first again; where one is near, nothing changes."""
+    """``track_keep_predictions`` with one live hypothesis: where every kept candidate is
+    farther than ``coarse.distinct_deg`` from its prediction, the prediction (pulled into the
+    constraints) replaces the last candidate, with its own energy and score, and the set is
+    sorted best first again; where one is near, nothing changes."""
     from torchhand.coarse.search import CoarseResult
 
     x, masks = clip
@@ -453,7 +506,10 @@ def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(mod
     res = CoarseResult(kept, -e / tr.config.coarse.temperature, e, torch.zeros(3))
     pred = truth.clone()
     pred[:, L.theta.start + 2] = -0.2  # outside its joint range: pulled in
-    out = tr._keep_prediction(res, pred, target)
+    # the live hypothesis in slot 1; slot 0 is inactive and far from everything
+    far = truth + 0.5
+    out = tr._keep_predictions(res, _hypotheses(torch.stack([far, pred], 1), [0.0, 1.0]),
+                               target)
     p = project_to_constraints(model, pred[:, None])  # (3, 1, n)
     slot = (out.x - p).abs().amax(-1) < 1e-12  # (3, 4): where the prediction went
     assert (slot.sum(1) == 1).all()
@@ -461,10 +517,56 @@ def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(mod
     assert (out.log_score[:, :-1] >= out.log_score[:, 1:]).all()  # best first
     others = out.x[~slot].reshape(3, 3, -1)  # the best three of the four, in order
     torch.testing.assert_close(others, kept[:, :3])
-    near = tr._keep_prediction(res, kept[:, 2] + 0.01, target)  # 0.6° from a kept one
-    assert torch.equal(near.x, res.x) and torch.equal(near.energy, res.energy)
-    with pytest.raises(ValueError, match="PipelineConfig.track_keep_prediction"):
-        PipelineConfig(track_keep_prediction=1)
+    near = tr._keep_predictions(res, _hypotheses((kept[:, 2] + 0.01)[:, None], [1.0]), target)
+    assert torch.equal(near.x, res.x) and torch.equal(near.energy, res.energy)  # 0.6° off
+    with pytest.raises(ValueError, match="PipelineConfig.track_keep_predictions"):
+        PipelineConfig(track_keep_predictions=1)
+
+
+def test_every_live_hypothesis_prediction_is_kept_most_probable_last(model, clip):
+    """With several live hypotheses, each far prediction takes a place from the end, the most
+    probable the very last (so that, with more predictions than places, it is the least
+    probable that is left out); a prediction near a more probable one's is not kept twice;
+    the result equals placing them one at a time, and one sequence at a time."""
+    from torchhand.coarse.search import CoarseResult
+
+    x, masks = clip
+    L = model.layout
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64"))
+    target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
+    truth = project_to_constraints(model, x[:, 1, None])[:, 0]
+    kept = truth[:, None].repeat(1, 5, 1)
+    kept[:, :, L.theta.start + 1] += torch.deg2rad(torch.arange(5, dtype=F64) * 6.0 + 6.0)
+    e = tr.matcher.energy(kept, target)
+    res = CoarseResult(kept, -e / tr.config.coarse.temperature, e, torch.zeros(3))
+    j = L.theta.start + 5  # far from every kept candidate on another joint
+    a, b, c = truth.clone(), truth.clone(), truth.clone()
+    a[:, j] += math.radians(-12.0)
+    b[:, j] += math.radians(-24.0)
+    c[:, j] += math.radians(-24.5)  # a copy of b, less probable
+    preds = project_to_constraints(model, torch.stack([c, a, b], 1))
+    hs = _hypotheses(preds, [0.1, 0.5, 0.3])  # most probable: a, then b, then c
+    out = tr._keep_predictions(res, hs, target)
+    # by hand: a in the last place, b in the one before, c (b's copy) dropped
+    want_x = kept.clone()
+    want_x[:, 4], want_x[:, 3] = preds[:, 1], preds[:, 2]
+    want_e = tr.matcher.energy(want_x, target)
+    order = want_e.argsort(dim=1, stable=True)  # best (lowest energy) first
+    torch.testing.assert_close(out.x, want_x.gather(1, order[..., None].expand_as(want_x)))
+    torch.testing.assert_close(out.energy, want_e.gather(1, order))
+    for i in range(3):  # one sequence at a time
+        rows = slice(i, i + 1)
+        one = tr._keep_predictions(
+            CoarseResult(res.x[rows], res.log_score[rows], res.energy[rows],
+                         res.evaluated[rows]),
+            _hypotheses(preds[rows], [0.1, 0.5, 0.3]),
+            tr.matcher.target(torch.from_numpy(masks[rows, 1]), F64))
+        torch.testing.assert_close(one.x[0], out.x[i])
+        torch.testing.assert_close(one.energy[0], out.energy[i])
+    # one place only: the most probable prediction takes it
+    first = CoarseResult(kept[:, :1], res.log_score[:, :1], res.energy[:, :1], res.evaluated)
+    top = tr._keep_predictions(first, hs, target)
+    torch.testing.assert_close(top.x, preds[:, 1:2])
 
 
 def test_a_continued_track_keeps_the_prediction_from_its_first_frame(model, clip):

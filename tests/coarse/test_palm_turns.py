@@ -76,9 +76,9 @@ def test_turns_without_proposals_are_the_palm_draws(model, scene):
 
 def test_refitted_fingers_lower_every_turn_and_open_lower_minima(model, scene):
     """Re-fitting the fingers changes only the joints and never raises a turn's energy; the
-    turns refined beside the centre end lower than the centre refined alone (its own
-    refinement is among them, so never higher), strictly so on most of these centres.
-    Batched equals one sequence at a time."""
+    turns refined beside the centre end no higher than the centre refined alone (its own
+    refinement is among them), and with the last-iterate rule strictly lower on most of these
+    centres. Batched equals one sequence at a time."""
     x, masks, centre, matcher, target = scene
     L = model.layout
     feats = extract_features(masks)
@@ -98,9 +98,14 @@ def test_refitted_fingers_lower_every_turn_and_open_lower_minima(model, scene):
     e0 = matcher.energy(centre[:, None], target)
     start = CoarseResult(centre[:, None], -e0 / matcher.config.temperature, e0,
                          torch.ones(len(x), dtype=torch.long))
-    alone = matcher.refine(start, target, steps=16)
-    pool = matcher.refine(merge(start, out), target, steps=16, keep=4)
-    assert (pool.energy[:, 0] <= alone.energy[:, 0] + 1e-12).all()
+    for rule in (True, False):
+        m = CoarseMatcher(model, CoarseConfig(refine_best_iterate=rule))
+        alone = m.refine(start, target, steps=16)
+        pool = m.refine(merge(start, out), target, steps=16, keep=4)
+        assert (pool.energy[:, 0] <= alone.energy[:, 0] + 1e-12).all()
+    # ending at the last iterate, the centre alone stays in the minimum its bent joints made
+    # up for the turned palm in; ending at the best one it reaches these centres' minima too,
+    # so there the turns bring diversity, not depth (whole runs: see track_palm_turns)
     assert (pool.energy[:, 0] < alone.energy[:, 0] - 1e-3).sum() >= 2, (pool.energy, alone.energy)
     for b in range(len(x)):
         tb = matcher.target(torch.as_tensor(masks[b:b + 1]), F64)

@@ -71,6 +71,11 @@ class CoarseConfig:
     refine_lr_px: float = 1.0
     refine_lr_deg: float = 2.0
     refine_lr_quat: float = 0.01
+    refine_best_iterate: bool = True
+    """each refined candidate ends at the best iterate it visited rather than at the last:
+    Adam's constant steps explore, but they jitter about a minimum by up to a step. At no
+    cost; 32 seeds of the larger user: candidate recall 0.955 -> 0.961, joint RMSE 5.06 ->
+    4.57°, median r13 error 1.58 -> 0.90 px."""
     distinct_deg: float = 5.0
     """kept candidates differ by at least this on some joint angle (0: no such rule): a
     candidate nearer than that to a better kept one gives its place to the next best, and a
@@ -87,10 +92,11 @@ class CoarseConfig:
     fails)."""
 
     def __post_init__(self):
-        check_config_numbers(self, skip=("compiled",))
-        if not isinstance(self.compiled, bool):
-            raise ValueError(f"CoarseConfig.compiled: expected true or false, got "
-                             f"{self.compiled!r}")
+        check_config_numbers(self, skip=("compiled", "refine_best_iterate"))
+        for name in ("compiled", "refine_best_iterate"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"CoarseConfig.{name}: expected true or false, got "
+                                 f"{getattr(self, name)!r}")
         for name in ("candidates", "init_candidates", "keep", "stages"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"CoarseConfig.{name}: expected an int >= 1, got "
@@ -295,15 +301,28 @@ class CoarseMatcher:
             x[..., idx] = x0[..., idx] + u * unit
             return x
 
+        def objective(x):
+            obj = self.energy(x, target) / c.temperature
+            return obj - log_prior_fn(x) if log_prior_fn is not None else obj
+
+        # Adam's full-size steps explore, but its last iterate jitters about a minimum by up
+        # to a step: each candidate ends at the best iterate it visited
+        best_obj = torch.full(valid.shape, math.inf, dtype=x0.dtype, device=x0.device)
+        best_u = torch.zeros_like(u, requires_grad=False)
         for _ in range(steps):
             opt.zero_grad()
-            x = states(u)
-            obj = self.energy(x, target) / c.temperature
-            if log_prior_fn is not None:
-                obj = obj - log_prior_fn(x)
+            obj = objective(states(u))
+            if c.refine_best_iterate:
+                with torch.no_grad():
+                    better = obj < best_obj
+                    best_obj = torch.where(better, obj, best_obj)
+                    best_u = torch.where(better[..., None], u, best_u)
             torch.where(valid, obj, 0.0).sum().backward()
             opt.step()
         with torch.no_grad():
+            if c.refine_best_iterate:
+                better = objective(states(u)) < best_obj
+                u = torch.where(better[..., None], u, best_u)
             x = project_to_constraints(self.model, states(u))
             e = self.energy(x, target)
             lp = log_prior_fn(x) if log_prior_fn is not None else 0.0
