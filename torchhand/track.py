@@ -172,7 +172,7 @@ class PipelineConfig:
     at ~2.5× the coarse stage's time (``scripts/bench_track.py``, B = 256: 21.8 -> 8.5
     frames/s); 0 where speed matters more. With the refinement ending at its best iterate
     (``coarse.refine_best_iterate``) and every hypothesis' prediction kept, they still give
-    0.955 -> 0.968 (32 seeds of the larger user) at 1.8× the wall time."""
+    0.955 -> 0.968 (32 seeds of the larger user) at 1.3-1.8× the wall time."""
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""
@@ -487,7 +487,7 @@ class SilhouetteTracker:
         candidate nor a more probable prediction is within ``coarse.distinct_deg`` of it;
         re-sorted."""
         c = self.config.coarse
-        B, K, n = res.x.shape
+        K, n = res.x.shape[1:]
         order = hs.log_weight.argsort(dim=1, descending=True, stable=True)  # (B, H), live first
         live = hs.active.gather(1, order)
         p = project_to_constraints(self.model, hs.mean.gather(

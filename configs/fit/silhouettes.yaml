@@ -134,7 +134,7 @@ silhouettes:
     refine_lr_quat: 0.01
     # each refined candidate ends at the best iterate it visited, not the last (Adam's constant
     # steps jitter about a minimum by up to a step; 32 seeds of r13 = 40: recall 0.955 -> 0.961,
-    # r13 error 1.58 -> 0.90 px, at no cost).
+    # r13 error 1.58 -> 0.90 px, in no more wall time).
     refine_best_iterate: true
     # degrees: kept candidates differ by at least this on some joint angle (0: no such rule);
     # a near copy of a better one gives its place to the next best. The silhouette energy is

@@ -73,9 +73,10 @@ class CoarseConfig:
     refine_lr_quat: float = 0.01
     refine_best_iterate: bool = True
     """each refined candidate ends at the best iterate it visited rather than at the last:
-    Adam's constant steps explore, but they jitter about a minimum by up to a step. At no
-    cost; 32 seeds of the larger user: candidate recall 0.955 -> 0.961, joint RMSE 5.06 ->
-    4.57°, median r13 error 1.58 -> 0.90 px."""
+    Adam's constant steps explore, but they jitter about a minimum by up to a step. It costs
+    one more energy evaluation per refinement; 32 seeds of the larger user: candidate recall
+    0.955 -> 0.961, joint RMSE 5.06 -> 4.57°, median r13 error 1.58 -> 0.90 px, in no more
+    wall time."""
     distinct_deg: float = 5.0
     """kept candidates differ by at least this on some joint angle (0: no such rule): a
     candidate nearer than that to a better kept one gives its place to the next best, and a
