@@ -38,6 +38,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .filter.ekf import _update_impl
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
+from .model.symmetry import mirror_symmetry
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 
@@ -198,6 +199,13 @@ class PipelineConfig:
     truth where the motion still holds it; and where the hypotheses disagree (mirror-depth
     branches), the truth is often a less probable one (32 seeds of the larger user: recall
     0.961 -> 0.968 over the most probable one's alone)."""
+    track_keep_mirror: bool = False
+    """with ``track_keep_predictions``: the most probable hypothesis' prediction in the other
+    labelling of the same silhouette (fingers and their shape swapped, the pose reflected in
+    depth: :mod:`torchhand.model.symmetry`) is kept too, after every hypothesis' own (nothing
+    for a model without that symmetry). Off until measured on 100 seeds per user; 32 seeds per
+    user: candidate recall 0.941 / 0.968 -> 0.961 / 0.973, joint RMSE 5.26 / 4.45 -> 5.04 /
+    4.42°, in the same wall time."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -235,6 +243,9 @@ class PipelineConfig:
         if not isinstance(self.track_carry, bool):
             raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
                              f"{self.track_carry!r}")
+        if not isinstance(self.track_keep_mirror, bool):
+            raise ValueError(f"PipelineConfig.track_keep_mirror: expected true or false, got "
+                             f"{self.track_keep_mirror!r}")
         if not isinstance(self.track_keep_predictions, bool):
             raise ValueError(f"PipelineConfig.track_keep_predictions: expected true or false, "
                              f"got {self.track_keep_predictions!r}")
@@ -291,6 +302,7 @@ class SilhouetteTracker:
         self.outline = OutlineSamples(model)
         self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
                           if config.proposal_configs else None)
+        self.symmetry = mirror_symmetry(model) if config.track_keep_mirror else None
         self._workers: FeatureWorkers | None = None
 
     def _propose(self, x: Tensor, feats: HandFeatures):
@@ -485,13 +497,16 @@ class SilhouetteTracker:
         """``res`` with the predictions of the live hypotheses of ``hs`` (B, H slots), pulled
         into the constraints, in its last slots, most probable last: each where neither a kept
         candidate nor a more probable prediction is within ``coarse.distinct_deg`` of it;
-        re-sorted."""
+        re-sorted. With ``track_keep_mirror`` the most probable one's mirror follows them."""
         c = self.config.coarse
         K, n = res.x.shape[1:]
         order = hs.log_weight.argsort(dim=1, descending=True, stable=True)  # (B, H), live first
         live = hs.active.gather(1, order)
-        p = project_to_constraints(self.model, hs.mean.gather(
-            1, order[..., None].expand(-1, -1, n)).to(res.x.dtype))  # (B, H, n)
+        p = hs.mean.gather(1, order[..., None].expand(-1, -1, n)).to(res.x.dtype)  # (B, H, n)
+        if self.symmetry is not None:  # the most probable in the other labelling, last of all
+            p = torch.cat([p, self.symmetry.apply(p[:, :1])], 1)
+            live = torch.cat([live, live[:, :1]], 1)
+        p = project_to_constraints(self.model, p)
         H = p.shape[1]
         th = self.model.layout.theta
         joints = torch.arange(th.start, th.stop, device=p.device)

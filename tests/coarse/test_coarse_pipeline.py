@@ -569,6 +569,46 @@ def test_every_live_hypothesis_prediction_is_kept_most_probable_last(model, clip
     torch.testing.assert_close(top.x, preds[:, 1:2])
 
 
+def test_the_mirror_of_the_most_probable_prediction_is_kept_last(model, clip):
+    """``track_keep_mirror``: the most probable prediction's other labelling (the same
+    silhouette) joins the kept set after every hypothesis' own, pulled into the constraints,
+    with its energy; off, it does not; a model without the symmetry keeps nothing more."""
+    from dataclasses import replace
+
+    from torchhand.coarse.search import CoarseResult
+    from torchhand.model.symmetry import mirror_symmetry
+
+    x, masks = clip
+    L = model.layout
+    cfg = PipelineConfig(dtype="float64")
+    on = SilhouetteTracker(model, replace(cfg, track_keep_mirror=True))
+    off = SilhouetteTracker(model, cfg)
+    target = on.matcher.target(torch.from_numpy(masks[:, 1]), F64)
+    truth = project_to_constraints(model, x[:, 1, None])[:, 0]
+    kept = truth[:, None].repeat(1, 4, 1)
+    kept[:, :, L.theta.start + 1] += torch.deg2rad(torch.arange(4, dtype=F64) * 6.0 + 6.0)
+    e = on.matcher.energy(kept, target)
+    res = CoarseResult(kept, -e / cfg.coarse.temperature, e, torch.zeros(3))
+    pred = truth.clone()
+    pred[:, L.theta.start + 5] += math.radians(-15.0)  # far from every kept candidate
+    hs = _hypotheses(pred[:, None], [1.0])
+    mirror = project_to_constraints(model, mirror_symmetry(model).apply(pred)[:, None])
+    own = project_to_constraints(model, pred[:, None])
+    out = on._keep_predictions(res, hs, target)
+    at = lambda r, p: (r.x - p).abs().amax(-1) < 1e-12  # noqa: E731  (3, K): where p is
+    assert (at(out, mirror).sum(1) == 1).all() and (at(out, own).sum(1) == 1).all()
+    torch.testing.assert_close(out.energy[at(out, mirror)], on.matcher.energy(mirror,
+                                                                           target)[:, 0])
+    # the two take the last two places, the prediction the very last: the best two stay
+    others = out.x[~(at(out, mirror) | at(out, own))].reshape(3, 2, -1)
+    torch.testing.assert_close(others, kept[:, :2])
+    assert not at(off._keep_predictions(res, hs, target), mirror).any()
+    assert SilhouetteTracker(load_model("five_finger"),
+                             replace(cfg, track_keep_mirror=True)).symmetry is None
+    with pytest.raises(ValueError, match="PipelineConfig.track_keep_mirror"):
+        PipelineConfig(track_keep_mirror="yes")
+
+
 def test_a_continued_track_keeps_the_prediction_from_its_first_frame(model, clip):
     """Continuing from a belief (``initial``), the first frame is a tracked frame: one of its
     kept candidates is within ``coarse.distinct_deg`` of the most probable hypothesis'
