@@ -203,9 +203,10 @@ class PipelineConfig:
     """with ``track_keep_predictions``: the most probable hypothesis' prediction in the other
     labelling of the same silhouette (fingers and their shape swapped, the pose reflected in
     depth: :mod:`torchhand.model.symmetry`) is kept too, after every hypothesis' own (nothing
-    for a model without that symmetry). Off until measured on 100 seeds per user; 32 seeds per
-    user: candidate recall 0.941 / 0.968 -> 0.961 / 0.973, joint RMSE 5.26 / 4.45 -> 5.04 /
-    4.42°, in the same wall time."""
+    for a model without that symmetry). Off: 32 seeds per user gave candidate recall 0.941 /
+    0.968 -> 0.961 / 0.973 and joint RMSE 5.26 / 4.45 -> 5.04 / 4.42°, in the same wall time,
+    but 100 per user (each user in a batch of its own) gave 0.948 / 0.943 at 5.11 / 5.13°,
+    where the defaults give 0.948 / 0.947 at 5.44 / 5.16° (both users in one batch)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
