@@ -98,11 +98,14 @@ def test_refitted_fingers_lower_every_turn_and_open_lower_minima(model, scene):
     e0 = matcher.energy(centre[:, None], target)
     start = CoarseResult(centre[:, None], -e0 / matcher.config.temperature, e0,
                          torch.ones(len(x), dtype=torch.long))
+    refined = {}  # per iterate rule: (the centre alone, the pool)
     for rule in (True, False):
         m = CoarseMatcher(model, CoarseConfig(refine_best_iterate=rule))
-        alone = m.refine(start, target, steps=16)
-        pool = m.refine(merge(start, out), target, steps=16, keep=4)
+        refined[rule] = (m.refine(start, target, steps=16),
+                         m.refine(merge(start, out), target, steps=16, keep=4))
+        alone, pool = refined[rule]
         assert (pool.energy[:, 0] <= alone.energy[:, 0] + 1e-12).all()
+    alone, pool = refined[False]
     # ending at the last iterate, the centre alone stays in the minimum its bent joints made
     # up for the turned palm in; ending at the best one it reaches these centres' minima too,
     # so there the turns bring diversity, not depth (whole runs: see track_palm_turns)
