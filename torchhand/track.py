@@ -199,14 +199,14 @@ class PipelineConfig:
     truth where the motion still holds it; and where the hypotheses disagree (mirror-depth
     branches), the truth is often a less probable one (32 seeds of the larger user: recall
     0.961 -> 0.968 over the most probable one's alone)."""
-    track_keep_mirror: bool = False
+    track_keep_mirror: bool = True
     """with ``track_keep_predictions``: the most probable hypothesis' prediction in the other
     labelling of the same silhouette (fingers and their shape swapped, the pose reflected in
     depth: :mod:`torchhand.model.symmetry`) is kept too, after every hypothesis' own (nothing
-    for a model without that symmetry). Off: 32 seeds per user gave candidate recall 0.941 /
-    0.968 -> 0.961 / 0.973 and joint RMSE 5.26 / 4.45 -> 5.04 / 4.42°, in the same wall time,
-    but 100 per user (each user in a batch of its own) gave 0.948 / 0.943 at 5.11 / 5.13°,
-    where the defaults give 0.948 / 0.947 at 5.44 / 5.16° (both users in one batch)."""
+    for a model without that symmetry). Where the estimate follows the other labelling for a
+    stretch, its candidates are all of that labelling. On the same 100 sequences per user
+    (each user in a batch of its own), candidate recall 0.945 / 0.936 -> 0.948 / 0.943 and
+    joint RMSE 5.25 / 5.66 -> 5.11 / 5.13°; 32 per user: 0.941 / 0.968 -> 0.961 / 0.973."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""
@@ -504,7 +504,8 @@ class SilhouetteTracker:
         order = hs.log_weight.argsort(dim=1, descending=True, stable=True)  # (B, H), live first
         live = hs.active.gather(1, order)
         p = hs.mean.gather(1, order[..., None].expand(-1, -1, n)).to(res.x.dtype)  # (B, H, n)
-        if self.symmetry is not None:  # the most probable in the other labelling, last of all
+        mirrored = int(self.symmetry is not None)
+        if mirrored:  # the most probable in the other labelling, last of all
             p = torch.cat([p, self.symmetry.apply(p[:, :1])], 1)
             live = torch.cat([live, live[:, :1]], 1)
         p = project_to_constraints(self.model, p)
@@ -519,7 +520,9 @@ class SilhouetteTracker:
         if not bool(put.any()):
             return res
         with torch.no_grad():
-            e = self.matcher.energy(p, target)  # (B, H)
+            e = self.matcher.energy(p[:, :H - mirrored], target)  # (B, H - mirrored)
+        if mirrored:  # the mirror shows the same silhouette: it takes the energy of its
+            e = torch.cat([e, e[:, :1]], 1)  # original, so the two tie exactly in any batch
         slot = K - put.long().cumsum(1)  # the j-th placed one takes the j-th place from the end
         bi, hi = put.nonzero(as_tuple=True)
         fits = slot[bi, hi] >= 0  # more predictions than places: the most probable

@@ -291,9 +291,9 @@ silhouettes:
   track_keep_predictions: true
   # with track_keep_predictions: the most probable hypothesis' prediction in the other
   # labelling of the same silhouette (fingers and their shape swapped, the pose reflected in
-  # depth) is kept too, after the others' (nothing for a model without that symmetry). Off:
-  # 32 seeds per user gave recall 0.941 / 0.968 -> 0.961 / 0.973, but 100 gave 0.948 / 0.943.
-  track_keep_mirror: false
+  # depth) is kept too, after the others' (nothing for a model without that symmetry). On the
+  # same 100 sequences per user: recall 0.945 / 0.936 -> 0.948 / 0.943.
+  track_keep_mirror: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

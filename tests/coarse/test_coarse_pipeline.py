@@ -496,7 +496,8 @@ def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(mod
 
     x, masks = clip
     L = model.layout
-    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64"))
+    # the hypotheses' own predictions alone (the mirror has a test of its own)
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False))
     target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
     truth = x[:, 1]
     kept = truth[:, None].repeat(1, 4, 1)
@@ -532,7 +533,8 @@ def test_every_live_hypothesis_prediction_is_kept_most_probable_last(model, clip
 
     x, masks = clip
     L = model.layout
-    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64"))
+    # the hypotheses' own predictions alone (the mirror has a test of its own)
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False))
     target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
     truth = project_to_constraints(model, x[:, 1, None])[:, 0]
     kept = truth[:, None].repeat(1, 5, 1)
@@ -570,9 +572,10 @@ def test_every_live_hypothesis_prediction_is_kept_most_probable_last(model, clip
 
 
 def test_the_mirror_of_the_most_probable_prediction_is_kept_last(model, clip):
-    """``track_keep_mirror``: the most probable prediction's other labelling (the same
-    silhouette) joins the kept set after every hypothesis' own, pulled into the constraints,
-    with its energy; off, it does not; a model without the symmetry keeps nothing more."""
+    """``track_keep_mirror`` (the default): the most probable prediction's other labelling (the
+    same silhouette) joins the kept set after every hypothesis' own, pulled into the
+    constraints, with its energy; off, it does not; a model without the symmetry keeps
+    nothing more."""
     from dataclasses import replace
 
     from torchhand.coarse.search import CoarseResult
@@ -581,8 +584,8 @@ def test_the_mirror_of_the_most_probable_prediction_is_kept_last(model, clip):
     x, masks = clip
     L = model.layout
     cfg = PipelineConfig(dtype="float64")
-    on = SilhouetteTracker(model, replace(cfg, track_keep_mirror=True))
-    off = SilhouetteTracker(model, cfg)
+    on = SilhouetteTracker(model, cfg)  # on by default
+    off = SilhouetteTracker(model, replace(cfg, track_keep_mirror=False))
     target = on.matcher.target(torch.from_numpy(masks[:, 1]), F64)
     truth = project_to_constraints(model, x[:, 1, None])[:, 0]
     kept = truth[:, None].repeat(1, 4, 1)
