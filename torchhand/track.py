@@ -173,7 +173,9 @@ class PipelineConfig:
     at ~2.5× the coarse stage's time (``scripts/bench_track.py``, B = 256: 21.8 -> 8.5
     frames/s); 0 where speed matters more. With the refinement ending at its best iterate
     (``coarse.refine_best_iterate``) and every hypothesis' prediction kept, they still give
-    0.955 -> 0.968 (32 seeds of the larger user) at 1.3-1.8× the wall time."""
+    0.955 -> 0.968 (32 seeds of the larger user) at 1.3-1.8× the wall time. 32 turns where
+    recall matters more than speed: 0.951 / 0.951 -> 0.958 / 0.960 (100 seeds per user, the
+    mirror kept), joint RMSE 5.25 / 5.04 -> 5.44 / 5.44°, at 1.5× the wall time."""
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""
