@@ -208,7 +208,8 @@ class PipelineConfig:
     for a model without that symmetry). Where the estimate follows the other labelling for a
     stretch, its candidates are all of that labelling. On the same 100 sequences per user
     (each user in a batch of its own), candidate recall 0.945 / 0.936 -> 0.948 / 0.943 and
-    joint RMSE 5.25 / 5.66 -> 5.11 / 5.13°; 32 per user: 0.941 / 0.968 -> 0.961 / 0.973."""
+    joint RMSE 5.25 / 5.66 -> 5.11 / 5.13°; on the experiment's own (both users in one batch)
+    0.948 / 0.947 -> 0.951 / 0.951 and 5.44 / 5.16 -> 5.25 / 5.04°."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull."""

@@ -300,7 +300,8 @@ pipeline:
   # with track_keep_predictions: the most probable hypothesis' prediction in the other
   # labelling of the same silhouette (fingers and their shape swapped, the pose reflected in
   # depth) is kept too, after the others' (nothing for a model without that symmetry). On the
-  # same 100 sequences per user: recall 0.945 / 0.936 -> 0.948 / 0.943.
+  # same 100 sequences per user: recall 0.945 / 0.936 -> 0.948 / 0.943; on the experiment's
+  # own, 0.948 / 0.947 -> 0.951 / 0.951.
   track_keep_mirror: true
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
