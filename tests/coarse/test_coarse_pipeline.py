@@ -602,6 +602,9 @@ def test_the_mirror_of_the_most_probable_prediction_is_kept_last(model, clip):
     assert (at(out, mirror).sum(1) == 1).all() and (at(out, own).sum(1) == 1).all()
     torch.testing.assert_close(out.energy[at(out, mirror)], on.matcher.energy(mirror,
                                                                            target)[:, 0])
+    # the same silhouette: the mirror takes its original's energy, so the two tie exactly
+    # and their order does not depend on the batch's round-off
+    assert torch.equal(out.energy[at(out, mirror)], out.energy[at(out, own)])
     # the two take the last two places, the prediction the very last: the best two stay
     others = out.x[~(at(out, mirror) | at(out, own))].reshape(3, 2, -1)
     torch.testing.assert_close(others, kept[:, :2])
