@@ -154,7 +154,7 @@ def test_compiled_energy_gradient_equals_autograd(scene, chunk):
     x[1, 2, 0] += 5000.0
     tgt = prepare_target(target, 3.0, F64)
     pr = grid_primitives(m, x, 0.5, None)
-    e0, g0 = _energy_and_grad(pr, tgt)
+    e0, g0 = _energy_and_grad(pr, tgt, analytic=False)
     e1, g1 = _energy_and_grad(pr, tgt, compiled=True, chunk=chunk)
     torch.testing.assert_close(e1, e0, **TOL[F64])
     assert max(float(g.abs().amax()) for g in g0) > 1e-3  # the energy has a slope here
@@ -173,3 +173,68 @@ def test_compiled_gradient_falls_back_to_autograd_with_a_warning(scene, no_compi
     torch.testing.assert_close(e1, e0, **TOL[F64])
     for a, b in zip(g1, g0):
         torch.testing.assert_close(a, b, **TOL[F64])
+
+
+@pytest.mark.parametrize(("sharpness", "truncation", "chunk"),
+                         [(2.0, 3.0, None), (0.5, 3.0, 5), (8.0, 2.0, 1)])
+def test_analytic_gradient_equals_autograd(scene, sharpness, truncation, chunk):
+    """The default gradient (fast path forward, hand-written backward) equals autograd through
+    the general rasteriser (float64): both targets, a grid that is not whole tiles, a hand off
+    the grid, the palm facing the camera, any chunking."""
+    m, x, target = scene
+    x = x.clone()
+    x[1, 2, 0] += 5000.0  # reaches no tile: no gradient, no error
+    L = m.layout
+    x[0, 3, L.q] = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=F64)  # thickness edge end-on
+    tgt = prepare_target(target, truncation, F64)
+    pr = grid_primitives(m, x, 0.5, None)
+    kw = dict(sharpness=sharpness)
+    e0, g0 = _energy_and_grad(pr, tgt, analytic=False, **kw)
+    e1, g1 = _energy_and_grad(pr, tgt, chunk=chunk, **kw)
+    torch.testing.assert_close(e1, e0, **TOL[F64])
+    assert min(float(g.abs().amax()) for g in g0) > 1e-3  # every kind of part has a slope
+    for a, b in zip(g1, g0):
+        # the autograd path's union is sqrt(d² + 1e-12) (a finite gradient on an axis)
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
+    assert all(float(g[8].abs().amax()) == 0 for g in g1[:2])  # the hand off the grid (1, 2)
+
+
+def test_analytic_gradient_float32_and_nothing_reached(scene):
+    """float32 runs the same backward (close to float64's); hands that reach no tile at all
+    get zero gradients."""
+    m, x, target = scene
+    pr = grid_primitives(m, x, 0.5, None)
+    e64, g64 = _energy_and_grad(pr, prepare_target(target, 3.0, F64))
+    pr32 = Primitives(*(t.float() for t in (pr.a, pr.b, pr.radius, pr.centre, pr.gen)),
+                      pr.finger)
+    e32, g32 = _energy_and_grad(pr32, prepare_target(target, 3.0, torch.float32))
+    torch.testing.assert_close(e32.double(), e64, rtol=1e-4, atol=1e-5)
+    for a, b in zip(g32, g64):
+        torch.testing.assert_close(a.double(), b, rtol=1e-3, atol=1e-3 * float(b.abs().amax()))
+    far = grid_primitives(m, x + torch.tensor([9000.0] + [0.0] * (m.n - 1), dtype=F64), 0.5,
+                          None)
+    e, g = _energy_and_grad(far, prepare_target(target, 3.0, F64))
+    assert torch.isfinite(e).all()
+    assert all(float(v.abs().amax()) == 0 for v in g)
+
+
+def test_analytic_gradient_of_exactly_tied_parts_is_not_doubled(scene):
+    """Two capsules that coincide tie at every pixel: the pixel's gradient goes to one of them
+    (autograd splits it), so their sum equals autograd's and is not counted twice."""
+    m, x, target = scene
+    pr = grid_primitives(m, x, 0.5, None)
+    a, b, r = pr.a.clone(), pr.b.clone(), pr.radius.clone()
+    i, j = pr.S - 1, pr.S - 2  # a fingertip's link, and its copy
+    a[:, j], b[:, j], r[:, j] = a[:, i], b[:, i], r[:, i]
+    pr = Primitives(a, b, r, pr.centre, pr.gen, pr.finger)
+    tgt = prepare_target(target, 3.0, F64)
+    e0, g0 = _energy_and_grad(pr, tgt, analytic=False)
+    e1, g1 = _energy_and_grad(pr, tgt)
+    torch.testing.assert_close(e1, e0, **TOL[F64])
+    rest = [k for k in range(pr.S) if k not in (i, j)]
+    for got, want in zip(g1[:3], g0[:3]):
+        assert float((want[:, i] + want[:, j]).abs().amax()) > 1e-3
+        assert float((want[:, i] - want[:, j]).abs().amax()) < 1e-12  # autograd splits evenly
+        torch.testing.assert_close(got[:, i] + got[:, j], want[:, i] + want[:, j], rtol=1e-6,
+                                   atol=1e-8)
+        torch.testing.assert_close(got[:, rest], want[:, rest], rtol=1e-6, atol=1e-8)

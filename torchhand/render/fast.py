@@ -109,10 +109,10 @@ def _pairs(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor, Fp:
            ph: Tensor):
     """Culling at tile centres and the rank-block layout of the surviving pairs.
 
-    Returns ``(hand, tile, Kp, blocks, tri_hand_part, tri_tile)`` or None when nothing is
-    reached: pairs sorted with the palm's first (``Kp`` of them), ``blocks`` the (start, end)
-    pair-row ranges of the capsule triples in order, ``tri_*`` the triples (flat hand·S + part
-    and tile) in that order.
+    Returns ``(hand, tile, Kp, blocks, tri_hand_part, tri_tile, tri_row)`` or None when
+    nothing is reached: pairs sorted with the palm's first (``Kp`` of them), ``blocks`` the
+    (start, end) pair-row ranges of the capsule triples in order, ``tri_*`` the triples (flat
+    hand·S + part, tile, and pair row) in that order.
     """
     M, S = Fc.shape[:2]
     y0, y1, x0, x1 = _window(pr, grid, reach)
@@ -155,7 +155,7 @@ def _pairs(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor, Fp:
         if br:
             blocks.append((Kp, Kp + br))
     tri_hp = hand.index_select(0, k_i) * S + packed[k_i, r_i]
-    return hand, tile, Kp, blocks, tri_hp, tile.index_select(0, k_i)
+    return hand, tile, Kp, blocks, tri_hp, tile.index_select(0, k_i), k_i
 
 
 def _raster(pr: Primitives, grid: Grid, reach: float):
@@ -164,7 +164,16 @@ def _raster(pr: Primitives, grid: Grid, reach: float):
     got = _pairs(pr, grid, reach, Fc, hr, Fp, ph)
     if got is None:
         return None
-    hand, tile, Kp, blocks, tri_hp, tri_tile = got
+    return got[0], got[1], _union(grid, Fc, hr, Fp, ph, got)
+
+
+def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
+           parts: bool = False):
+    """The union's sdf (K, TILE²) on the pairs of :func:`_pairs` (``pairs``, its result), from
+    the part tables of :func:`_part_tables`. ``parts``: ``(sdf, palm (Kp, TILE²), capsules
+    (Q, TILE²))`` instead, the parts' own values (None where there are none), from which the
+    union took its values exactly."""
+    hand, tile, Kp, blocks, tri_hp, tri_tile, _ = pairs
     K = hand.numel()
     corners, basis = _tables(grid, Fc.dtype, Fc.device)
     sdf = Fc.new_empty(K, TILE * TILE)
@@ -175,6 +184,8 @@ def _raster(pr: Primitives, grid: Grid, reach: float):
         out = sdf[:Kp]
         torch.maximum(v[:, 0], v[:, 1], out=out)
         torch.maximum(out, v[:, 2], out=out)
+    palm = sdf[:Kp].clone() if parts and Kp else None
+    d = None
     Q = tri_hp.numel()
     if Q:
         F = _shifted(Fc.view(-1, 2, 3).index_select(0, tri_hp), corners.index_select(0, tri_tile))
@@ -192,7 +203,7 @@ def _raster(pr: Primitives, grid: Grid, reach: float):
             else:
                 torch.minimum(sdf[lo:hi], d[q:q + n], out=sdf[lo:hi])
             q += n
-    return hand, tile, sdf
+    return (sdf, palm, d) if parts else sdf
 
 
 def fast_tiled_sdf(pr: Primitives, grid: Grid, cutoff: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -216,22 +227,28 @@ def fast_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float, cuto
         got = compiled_energy_sums(pr, seq, target, sharpness, cutoff)
         if got is not None:
             return got
-    grid, tau = target.grid, target.truncation
+    grid = target.grid
     out = pr.a.new_zeros(pr.M, 5)
     got = _raster(pr, grid, cutoff + grid.half_diagonal)
     if got is None:
         return out
     hand, tile, sdf = got
-    flat = _flat_tiles(target, seq, hand, tile)
+    return out.index_add_(0, hand, _pair_sums(sdf, tile, _flat_tiles(target, seq, hand, tile),
+                                              target, sharpness))
+
+
+def _pair_sums(sdf: Tensor, tile: Tensor, flat: Tensor, target, sharpness: float) -> Tensor:
+    """The five sums (K, 5) of each pair from its union sdf (K, TILE²), which is overwritten;
+    ``flat`` (K,) the pairs' target rows (:func:`_flat_tiles`)."""
+    grid, tau = target.grid, target.truncation
     maps = target.maps.view(-1, 2, TILE * TILE).index_select(0, flat)  # (K, 2, TILE²): t, dt
     m = torch.mul(sdf, -sharpness).sigmoid_().sub_(_EPS).mul_(_STRETCH).clamp_(0, 1)
     if not grid.all_valid:
         m.mul_(grid.valid.index_select(0, tile))
     md = torch.bmm(maps, m[:, :, None])[..., 0]  # (K, 2): Σ m t, Σ m dt
-    per = torch.stack([md[:, 0], m.sum(-1), md[:, 1],
-                       torch.linalg.vecdot(maps[:, 0], sdf.clamp_(0, tau)) * (1.0 / tau),
-                       target.count.view(-1).index_select(0, flat)], -1)
-    return out.index_add_(0, hand, per)
+    return torch.stack([md[:, 0], m.sum(-1), md[:, 1],
+                        torch.linalg.vecdot(maps[:, 0], sdf.clamp_(0, tau)) * (1.0 / tau),
+                        target.count.view(-1).index_select(0, flat)], -1)
 
 
 def compiled_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float,

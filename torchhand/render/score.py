@@ -26,6 +26,7 @@ from torch import Tensor
 from ..core import check_shape
 from ..core.distance import exact_distance
 from ..model.hand import HandModel
+from .analytic import analytic_energy_sums
 from .fast import compiled_energy_sums, fast_chunk, fast_energy_sums, needs_grad
 from .primitives import Primitives
 from .soft import (
@@ -120,7 +121,8 @@ def _as_target(target: Tensor | Target, B: int, truncation: float, like: Tensor)
 def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
                       sharpness: float = 2.0, truncation: float = 3.0, dist_weight: float = 1.0,
                       scale: float = 1.0, origin: Tensor | None = None,
-                      chunk: int | None = None, compiled: bool = False) -> Tensor:
+                      chunk: int | None = None, compiled: bool = False,
+                      analytic: bool = True) -> Tensor:
     """The energy ``E`` (module docstring) of B × N candidates: x (B, N, n) -> (B, N).
 
     Args:
@@ -134,6 +136,8 @@ def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
         compiled: score with the fused ``torch.compile`` kernel (compiled on first use,
             seconds; see :func:`~torchhand.render.fast.compiled_kernel`); with autograd its
             backward is compiled too (once more, on the first gradient).
+        analytic: with autograd, the hand-written backward (:mod:`torchhand.render.analytic`);
+            False: autograd through the general rasteriser, a reference.
 
     Differentiable w.r.t. ``x``; run under ``torch.no_grad()`` for ranking (then the fast path
     of :mod:`torchhand.render.fast` is taken, same numbers up to round-off).
@@ -141,21 +145,24 @@ def silhouette_energy(model: HandModel, x: Tensor, target: Tensor | Target, *,
     B, _ = check_states(model, x)
     target = _as_target(target, B, truncation, x)
     pr = grid_primitives(model, x, scale, origin)
-    if chunk is None and needs_grad(pr) and not compiled:
+    if chunk is None and needs_grad(pr) and not (compiled or analytic):
         chunk = auto_chunk(model, target.grid)
     return energy_of_primitives(pr, B, target, sharpness=sharpness, dist_weight=dist_weight,
-                                chunk=chunk, compiled=compiled)
+                                chunk=chunk, compiled=compiled, analytic=analytic)
 
 
 def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: float = 2.0,
                          dist_weight: float = 1.0, chunk: int | None = None,
-                         compiled: bool = False) -> Tensor:
+                         compiled: bool = False, analytic: bool = True) -> Tensor:
     """:func:`silhouette_energy` of primitives already in grid pixels: B·N hands -> (B, N).
 
     Without autograd (``torch.no_grad()`` or primitives that need no gradient) this takes the
     fast path of :mod:`torchhand.render.fast` (``compiled``: its fused torch.compile kernel).
-    ``chunk``: hands per chunk, None for automatic (:func:`~torchhand.render.fast.fast_chunk`
-    without autograd, 128 with).
+    With autograd, ``analytic`` takes the same forward and the hand-written backward of
+    :mod:`torchhand.render.analytic`; False records the general rasteriser
+    (:func:`~torchhand.render.soft.general_tiled_sdf`) through autograd, a reference ~2× slower.
+    ``chunk``: hands per chunk, None for automatic (:func:`~torchhand.render.fast.fast_chunk`,
+    128 through autograd).
     """
     k = check_positive("sharpness", sharpness)
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk <= 0):
@@ -185,6 +192,12 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
             sums.append(got)
         else:
             return _energy(sums, B, N, target, dist_weight, pr)
+    if analytic:  # the fast path forward, its backward by hand (torchhand.render.analytic)
+        chunk = fast_chunk(grid) if chunk is None else chunk
+        for s in range(0, B * N, chunk):
+            sums.append(analytic_energy_sums(pr.select(slice(s, s + chunk)), seq[s:s + chunk],
+                                             target, k, cutoff))
+        return _energy(sums, B, N, target, dist_weight, pr)
     chunk = 128 if chunk is None else chunk
     for s in range(0, B * N, chunk):
         part = pr.select(slice(s, s + chunk))
