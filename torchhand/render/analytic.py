@@ -89,11 +89,12 @@ class _Sums(torch.autograd.Function):
             p1 = _pixels(corners, basis, tile.index_select(0, k), j)  # (n, 3): 1, x, y
             u = (Fp.index_select(0, h) * p1[:, None]).sum(-1)  # (n, 3) slab coordinates
             slab = (u.abs() - ph.index_select(0, h)).argmax(1, keepdim=True)
-            g = gs[k, j]
+            flat_kj = k * (TILE * TILE) + j
+            g = gs.view(-1).index_select(0, flat_kj)
             row = h * 3 + slab[:, 0]
             gFp.view(-1, 3).index_add_(0, row, (g * u.gather(1, slab)[:, 0].sign())[:, None] * p1)
             gph.view(-1).index_add_(0, row, -g)
-            live[k, j] = float("nan")  # taken
+            live.view(-1).index_fill_(0, flat_kj, float("nan"))  # taken
         if caps is not None:
             q, j = (caps == live.index_select(0, tri_row)).nonzero(as_tuple=True)
             pix = tri_row.index_select(0, q) * TILE * TILE + j
@@ -101,14 +102,14 @@ class _Sums(torch.autograd.Function):
             first = torch.full((live.numel(),), q.numel(), dtype=torch.long, device=q.device)
             first.scatter_reduce_(0, pix, ids, "amin")
             one = first.index_select(0, pix) == ids
-            q, j = q[one], j[one]  # a pixel two capsules tie on goes to the first
+            q, j, pix = q[one], j[one], pix[one]  # two capsules tie: the first takes it
             hp = tri_hp.index_select(0, q)
             p1 = _pixels(corners, basis, tri_tile.index_select(0, q), j)
             F = Fc.view(-1, 2, 3).index_select(0, hp)
             sw = (F * p1[:, None]).sum(-1)  # (n, 2): along and across the axis
             s, w = sw[:, 0], sw[:, 1]
-            e = (s.abs() - hr.view(-1, 2)[hp, 0]).clamp_min(0)
-            g = gs[tri_row.index_select(0, q), j]
+            e = (s.abs() - hr.view(-1).index_select(0, 2 * hp)).clamp_min(0)
+            g = gs.view(-1).index_select(0, pix)
             gr = g * (e * e + w * w + _EPS2).rsqrt()  # the general path's sqrt(· + ε)
             ge = gr * e
             dsw = torch.stack([ge * s.sign(), gr * w], -1)  # (n, 2)
