@@ -143,8 +143,10 @@ class PipelineConfig:
     alone give candidate recall 0.46 / 0.60 / 0.71 / 0.73 / 0.78 / 0.82 at 1.0 / 1.3 / 1.5 /
     1.9 / 2.2 / 3.2× the time; with 32 candidates kept, the palm turns and the prediction
     kept, 16 / 24 steps gave 0.953 / 0.970 at 302 / 348 s (``scripts/bench_track.py``,
-    B = 256: 11.3 / 7.8 frames/s, 1.45×). ``coarse.compiled`` makes the steps 1.5–2× cheaper
-    (73 against 48 ms for 256 hands; 628 against 307 ms for 2,048 at 1 thread)."""
+    B = 256: 11.3 / 7.8 frames/s, 1.45×, before the analytic backward). A step's gradient is
+    the hand-written backward of :mod:`torchhand.render.analytic`; for 2,048 hands at 1 thread
+    (one run, two others beside it) a step took 808 ms through autograd, 426 ms with it, and
+    271 ms with ``coarse.compiled``."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the log prior of the
