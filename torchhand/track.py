@@ -164,7 +164,7 @@ class PipelineConfig:
     it fills the kept set with copies of one fit; with ``coarse.distinct_deg`` (silhouette
     experiment, 100 seeds per user) candidate recall 0.726 / 0.736 -> 0.773 / 0.797 and
     joint RMSE 6.12 / 6.28 -> 6.07 / 5.98° (50 seeds: 0.710 -> 0.717 alone, 0.733 with)."""
-    track_palm_turns: int = 16
+    track_palm_turns: int = 32
     """tracked frames: palm poses drawn around the best coarse candidate, each with its fingers
     re-fitted to the protrusions (:func:`~torchhand.coarse.search.palm_turns`), refined with the
     kept candidates; the best ``coarse.keep`` distinct of all stay (0: none). Where no kept
@@ -175,9 +175,13 @@ class PipelineConfig:
     at ~2.5× the coarse stage's time (``scripts/bench_track.py``, B = 256: 21.8 -> 8.5
     frames/s); 0 where speed matters more. With the refinement ending at its best iterate
     (``coarse.refine_best_iterate``) and every hypothesis' prediction kept, they still give
-    0.955 -> 0.968 (32 seeds of the larger user) at 1.3-1.8× the wall time. 32 turns where
-    recall matters more than speed: 0.951 / 0.951 -> 0.958 / 0.960 (100 seeds per user, the
-    mirror kept), joint RMSE 5.25 / 5.04 -> 5.44 / 5.44°, at 1.5× the wall time."""
+    0.955 -> 0.968 (32 seeds of the larger user) at 1.3-1.8× the wall time. 32 instead of 16
+    (100 seeds per user, the mirror kept; two pairs of runs, the second after the analytic
+    backward, whose float32 round-off moves every figure a little): recall 0.951 / 0.951 ->
+    0.958 / 0.960 and 0.958 / 0.946 -> 0.953 / 0.953, joint RMSE 5.25 / 5.04 -> 5.44 / 5.44°
+    and 5.32 / 5.48 -> 5.28 / 5.38°; on the tapered hand (not the model's primitives) recall
+    0.882 / 0.904 -> 0.903 / 0.919 and joint RMSE 6.74 / 6.71 -> 6.07 / 6.19°; at 1.4-1.5×
+    the wall time. 16 where speed matters more."""
     track_turn_shift_px: float = 2.0
     track_turn_quat_rel: float = 0.08
     """std of the turns' palm draws: px, and relative to |q| (0.08: ~9° of turn)."""

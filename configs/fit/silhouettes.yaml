@@ -271,8 +271,9 @@ silhouettes:
   # tracked frames: palm poses drawn around the best coarse candidate, each with its fingers
   # re-fitted to the protrusions, refined with the kept candidates; the best distinct stay
   # (0: none). A palm turned a little is made up for by bent joints, a minimum the gradient
-  # does not leave.
-  track_palm_turns: 16
+  # does not leave. 32 instead of 16: recall ~0.5 point higher on the model's primitives,
+  # ~2 points on a tapered hand, at 1.4-1.5x the time (16 where speed matters more).
+  track_palm_turns: 32
   # std of the turns' palm draws: px, and relative to |q| (0.08: ~9 degrees of turn).
   track_turn_shift_px: 2.0
   track_turn_quat_rel: 0.08
