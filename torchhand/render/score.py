@@ -174,30 +174,30 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
     seq = torch.arange(B, device=pr.a.device).repeat_interleave(N)  # (B N,) sequence of a hand
     cutoff = max(tau, CUT / k)
     sums = []
+
+    def chunked(sums_of, step: int) -> Tensor:  # sums_of(hands, their sequences) -> (M, 5)
+        return _energy([sums_of(pr.select(slice(s, s + step)), seq[s:s + step])
+                        for s in range(0, B * N, step)], B, N, target, dist_weight, pr)
+
     if not needs_grad(pr):
-        chunk = fast_chunk(grid, compiled) if chunk is None else chunk
         with torch.no_grad():
-            for s in range(0, B * N, chunk):
-                sums.append(fast_energy_sums(pr.select(slice(s, s + chunk)), seq[s:s + chunk],
-                                             target, k, cutoff, compiled=compiled))
-        return _energy(sums, B, N, target, dist_weight, pr)
+            return chunked(lambda p, q: fast_energy_sums(p, q, target, k, cutoff,
+                                                         compiled=compiled),
+                           fast_chunk(grid, compiled) if chunk is None else chunk)
     if compiled:  # the compiled kernel, differentiated by torch.compile
         step = fast_chunk(grid, True) if chunk is None else chunk
         for s in range(0, B * N, step):
             got = compiled_energy_sums(pr.select(slice(s, s + step)), seq[s:s + step], target,
                                        k, cutoff)
-            if got is None:  # compiling failed (warned): the autograd path below
+            if got is None:  # compiling failed (warned): an eager path below
                 sums = []
                 break
             sums.append(got)
         else:
             return _energy(sums, B, N, target, dist_weight, pr)
     if analytic:  # the fast path forward, its backward by hand (torchhand.render.analytic)
-        chunk = fast_chunk(grid) if chunk is None else chunk
-        for s in range(0, B * N, chunk):
-            sums.append(analytic_energy_sums(pr.select(slice(s, s + chunk)), seq[s:s + chunk],
-                                             target, k, cutoff))
-        return _energy(sums, B, N, target, dist_weight, pr)
+        return chunked(lambda p, q: analytic_energy_sums(p, q, target, k, cutoff),
+                       fast_chunk(grid) if chunk is None else chunk)
     chunk = 128 if chunk is None else chunk
     for s in range(0, B * N, chunk):
         part = pr.select(slice(s, s + chunk))
