@@ -64,3 +64,29 @@ def test_the_window_equals_the_whole_image_near_the_silhouette():
 def test_bad_margin_is_named():
     with pytest.raises(ValueError, match="margin"):
         SignedDistance(torch.zeros(1, 8, 8), margin=2)
+
+
+def test_a_reused_workspace_gives_the_same_maps():
+    """Maps built in an earlier one's workspace (its old values overwritten, by a blank and an
+    all-ones mask too) equal fresh ones bit for bit; a workspace too small is replaced, one
+    large enough is reused."""
+    model = load_model("two_finger")
+    x = synthesize_motion(model, model.rough_shape().expand(3, -1), 2,
+                          torch.Generator().manual_seed(4),
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=2))  # (3, 2, H, W)
+    a = masks[:, 0].clone()
+    a[2] = 1  # an all-ones mask: the window is the whole image
+    first = SignedDistance(a, margin=24, workspace=torch.empty(5))
+    assert first.workspace.numel() == first.maps.numel() == 3 * 3 * 240 * 320
+    b = masks[:, 1].clone()
+    b[0] = 0  # where a hand's maps were: blank, then all ones
+    b[1] = 1
+    for m in (b, masks[:2, 1]):
+        again = SignedDistance(m, margin=24, workspace=first.workspace)
+        assert again.workspace is first.workspace
+        fresh = SignedDistance(m, margin=24)
+        assert torch.equal(again.maps, fresh.maps) and torch.equal(again.empty, fresh.empty)
+        assert torch.equal(again.offset, fresh.offset)
+    assert SignedDistance(b, torch.float64, workspace=first.workspace).maps.dtype \
+        == torch.float64

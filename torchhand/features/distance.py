@@ -34,19 +34,21 @@ class SignedDistance:
             are those of the whole image, farther out they are at least ``margin - 3``. A
             hand covers a small part of its frame, so this is several times faster and
             smaller, for a caller that ignores samples far from the boundary.
+        workspace: a float32 buffer from an earlier one (its ``workspace``) that the maps may
+            reuse: ``maps`` is then a view of it (float32), valid until the buffer is reused.
     """
 
     def __init__(self, masks: Tensor, dtype=torch.float32, smooth_sigma: float = 1.0,
-                 margin: int | None = None):
-        m = torch.as_tensor(masks).cpu().numpy() != 0
-        if m.ndim != 3:
-            raise ValueError(f"masks: expected (B, H, W), got shape {m.shape}")
-        B, H, W = m.shape
+                 margin: int | None = None, workspace: Tensor | None = None):
+        masks = torch.as_tensor(masks).cpu()
+        if masks.ndim != 3:
+            raise ValueError(f"masks: expected (B, H, W), got shape {tuple(masks.shape)}")
+        B, H, W = masks.shape
         self.H, self.W = H, W
         if margin is not None and not (isinstance(margin, int) and margin >= 4):
             raise ValueError(f"margin: expected None or an int >= 4 (px), got {margin!r}")
         # the window: every silhouette's bounding box grown by margin, one size for all
-        on_y, on_x = m.any(2), m.any(1)  # (B, H), (B, W)
+        on_y, on_x = (masks != 0).any(2).numpy(), (masks != 0).any(1).numpy()  # (B, H), (B, W)
         empty = ~on_y.any(1)
         if margin is None or empty.all():
             h, w = H, W
@@ -64,23 +66,32 @@ class SignedDistance:
             oy = np.clip(y0 - margin, 0, H - h)
             ox = np.clip(x0 - margin, 0, W - w)
         self.offset = torch.from_numpy(np.stack([ox, oy], 1).astype(np.float64))  # (B, 2) x, y
-        maps = np.zeros((B, 3, h, w), np.float32)
+        # fresh memory is slow to touch on some machines (page faults): the maps reuse the
+        # caller's workspace where it is large enough, and the masks are read one at a time
+        size = B * 3 * h * w
+        if workspace is None or workspace.dtype != torch.float32 or workspace.numel() < size:
+            workspace = torch.empty(size, dtype=torch.float32)
+        self.workspace = workspace  # (≥ B·3·h·w,) float32: pass it to the next one to reuse
+        maps_t = workspace[:size].view(B, 3, h, w)
+        maps = maps_t.numpy()
         for i in range(B):  # OpenCV per image
-            mi = m[i, oy[i]:oy[i] + h, ox[i]:ox[i] + w]
+            mi = masks[i, oy[i]:oy[i] + h, ox[i]:ox[i] + w].numpy() != 0
             if smooth_sigma > 0:
                 mi = cv2.GaussianBlur(mi.astype(np.float32), (0, 0), smooth_sigma) > 0.5
             empty[i] = not mi.any()
             if empty[i] or mi.all():
+                maps[i] = 0.0
                 continue
             inside = mi.astype(np.uint8)
             d_out = exact_distance(1 - inside)
             d_in = exact_distance(inside)
             # the boundary lies half way between an inside and an outside pixel centre
-            sdt = np.where(inside > 0, 0.5 - d_in, d_out - 0.5).astype(np.float32)
-            maps[i, 0] = sdt
-            maps[i, 1] = cv2.Sobel(sdt, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-            maps[i, 2] = cv2.Sobel(sdt, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-        self.maps = torch.from_numpy(maps).to(dtype)
+            sdt = maps[i, 0]
+            np.subtract(0.5, d_in, out=sdt, where=inside > 0)
+            np.subtract(d_out, 0.5, out=sdt, where=inside == 0)
+            cv2.Sobel(sdt, cv2.CV_32F, 1, 0, dst=maps[i, 1], ksize=3, scale=0.125)
+            cv2.Sobel(sdt, cv2.CV_32F, 0, 1, dst=maps[i, 2], ksize=3, scale=0.125)
+        self.maps = maps_t.to(dtype)
         self.empty = torch.from_numpy(empty)
 
     def sample(self, p: Tensor) -> tuple[Tensor, Tensor, Tensor]:
