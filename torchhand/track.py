@@ -63,6 +63,9 @@ class PipelineConfig:
     """first frame: joint draws per finger and start in the coordinate search."""
     init_starts: int = 4
     """first frame: best global candidates the coordinate search refines."""
+    init_palm_turns: int = 0
+    """the first frame: palm poses drawn around its best candidate, fingers re-fitted, join
+    the refinement's pool, as ``track_palm_turns`` on the tracked frames (0: none)."""
     init_rounds: int = 2
     """first frame: rounds of the coordinate search (palm pose, then each finger)."""
     init_shift_std_px: float = 4.0
@@ -238,10 +241,10 @@ class PipelineConfig:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
                              f"got {f!r}")
-        turns = self.track_palm_turns
-        if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
-            raise ValueError(f"PipelineConfig.track_palm_turns: expected an int >= 0, got "
-                             f"{turns!r}")
+        for name in ("track_palm_turns", "init_palm_turns"):
+            turns = getattr(self, name)
+            if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
+                raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {turns!r}")
         k = self.kept_candidates
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
@@ -314,6 +317,7 @@ class SilhouetteTracker:
                           if config.proposal_configs else None)
         self.symmetry = mirror_symmetry(model) if config.track_keep_mirror else None
         self._workers: FeatureWorkers | None = None
+        self._sd_workspace: Tensor | None = None  # the signed-distance maps' buffer
 
     def _propose(self, x: Tensor, feats: HandFeatures):
         """Protrusion-guided finger proposals at starts x (B, S, n), or None."""
@@ -373,7 +377,12 @@ class SilhouetteTracker:
                             res.energy[:, n_starts:], res.evaluated)
         merged = merge(blk, rest)
         kept = merged.take(merged.log_score.argsort(1, descending=True)[:, :kept_n])
-        return kept if quick else self.matcher.refine(kept, target, keep=cfg.kept_candidates)
+        if quick:
+            return kept
+        if cfg.init_palm_turns:
+            kept = merge(kept, self._palm_turns(kept.x[:, 0], feats, target, generator,
+                                                cfg.init_palm_turns))
+        return self.matcher.refine(kept, target, keep=cfg.kept_candidates)
 
     def _initial_set(self, res: CoarseResult) -> HypothesisSet:
         """The best coarse candidates as the first hypotheses, with the prior's spread."""
@@ -543,17 +552,18 @@ class SilhouetteTracker:
         order = s.argsort(dim=1, descending=True, stable=True)
         return CoarseResult(x, s, en, res.evaluated).take(order)
 
-    def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator
-                    ) -> CoarseResult:
-        """``track_palm_turns`` turns of the hand around ``centre`` (B, n), fingers re-fitted."""
+    def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator,
+                    turns: int | None = None) -> CoarseResult:
+        """``turns`` (``track_palm_turns``) turns of the hand around ``centre`` (B, n), fingers
+        re-fitted."""
         cfg = self.config
         q = centre[:, self.model.layout.q]
         pose_std = torch.cat([torch.full((len(q), 2), cfg.track_turn_shift_px, dtype=q.dtype),
                               q.norm(dim=-1, keepdim=True).expand(-1, 4)
                               * cfg.track_turn_quat_rel], -1)
         propose = (lambda x: self._propose(x, feats)) if self.proposals is not None else None
-        return palm_turns(self.matcher, centre, target, cfg.track_palm_turns, g, pose_std,
-                          propose)
+        turns = cfg.track_palm_turns if turns is None else turns
+        return palm_turns(self.matcher, centre, target, turns, g, pose_std, propose)
 
     def _carry(self, carried: tuple[Tensor, Tensor], predicted: Tensor) -> Tensor:
         """The last frame's kept candidates ``carried[0]`` (B, K, n), moved by the most
@@ -726,8 +736,9 @@ class SilhouetteTracker:
             if cfg.contour_std > 0:
                 # samples beyond the saturation are dropped: maps of a window around each hand
                 margin = int(math.ceil(cfg.contour_saturation)) + 3
-                hs = self._contour_update(hs, SignedDistance(mask_t, dtype, margin=margin),
-                                          start)
+                sd = SignedDistance(mask_t, dtype, margin=margin, workspace=self._sd_workspace)
+                self._sd_workspace = sd.workspace  # kept: its memory is touched already
+                hs = self._contour_update(hs, sd, start)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1

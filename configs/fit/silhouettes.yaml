@@ -203,6 +203,10 @@ silhouettes:
   init_block_draws: 48
   # first frame: best global candidates the coordinate search refines.
   init_starts: 4
+  # first frame: palm poses drawn around its best candidate, each with its fingers re-fitted
+  # to the protrusions, join its refinement's pool, as track_palm_turns does on the tracked
+  # frames (0: none).
+  init_palm_turns: 0
   # first frame: rounds of the coordinate search (palm pose, then each finger).
   init_rounds: 2
   # first frame: px, std of the palm-pose block's wrist draws.

@@ -432,6 +432,30 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
             PipelineConfig(contour_cov_factor=bad)
 
 
+def test_first_frame_palm_turns_only_lower_its_best_energy(model, clip):
+    """``init_palm_turns`` adds turns of the first frame's best candidate to its refinement's
+    pool: every candidate is refined on its own, to its best iterate, so in float64 the best
+    energy with the turns is no higher than without them, and lower on some sequence here."""
+    from dataclasses import replace
+
+    _, masks = clip
+    m = torch.from_numpy(masks[:, 0])
+    feats = extract_features(m)
+    best = {}
+    for turns in (0, 8):
+        tr = SilhouetteTracker(model, replace(_small_config(), dtype="float64",
+                                              init_palm_turns=turns))
+        res = tr.initialise(feats, tr.matcher.target(m, F64), torch.Generator().manual_seed(0),
+                            F64)
+        assert res.x.shape == (3, 6, model.n) and torch.isfinite(res.energy).all()
+        best[turns] = res.energy[:, 0]
+    assert (best[8] <= best[0] + 1e-9).all()
+    assert (best[8] < best[0] - 1e-4).any()
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="PipelineConfig.init_palm_turns"):
+            PipelineConfig(init_palm_turns=bad)
+
+
 def test_every_frame_reports_kept_candidates(model, clip):
     """``kept_candidates`` sets the width of every frame's candidates: beyond the search's
     ``coarse.keep`` where the refinement's pool has them; without any refinement the search's
