@@ -435,7 +435,8 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
 def test_first_frame_palm_turns_only_lower_its_best_energy(model, clip):
     """``init_palm_turns`` adds turns of the first frame's best candidate to its refinement's
     pool: every candidate is refined on its own, to its best iterate, so in float64 the best
-    energy with the turns is no higher than without them, and lower on some sequence here."""
+    energy with the turns is no higher than without them, and lower on some sequence here.
+    A sequence's first frame, turns included, is the same alone as in a batch (float32)."""
     from dataclasses import replace
 
     _, masks = clip
@@ -451,6 +452,13 @@ def test_first_frame_palm_turns_only_lower_its_best_energy(model, clip):
         best[turns] = res.energy[:, 0]
     assert (best[8] <= best[0] + 1e-9).all()
     assert (best[8] < best[0] - 1e-4).any()
+    # a sequence's first frame does not depend on the others in its batch
+    tr = SilhouetteTracker(model, replace(_small_config(), init_palm_turns=8))
+    F32 = torch.float32
+    many = tr.initialise(feats, tr.matcher.target(m, F32), torch.Generator().manual_seed(0), F32)
+    one = tr.initialise(extract_features(m[1:2]), tr.matcher.target(m[1:2], F32),
+                        torch.Generator().manual_seed(0), F32)
+    assert torch.equal(one.x[0], many.x[1]) and torch.equal(one.energy[0], many.energy[1])
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="PipelineConfig.init_palm_turns"):
             PipelineConfig(init_palm_turns=bad)
