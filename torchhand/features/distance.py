@@ -48,7 +48,8 @@ class SignedDistance:
         if margin is not None and not (isinstance(margin, int) and margin >= 4):
             raise ValueError(f"margin: expected None or an int >= 4 (px), got {margin!r}")
         # the window: every silhouette's bounding box grown by margin, one size for all
-        on_y, on_x = (masks != 0).any(2).numpy(), (masks != 0).any(1).numpy()  # (B, H), (B, W)
+        on_y = masks.any(2).numpy().astype(bool)  # (B, H); any() reads nonzero as on
+        on_x = masks.any(1).numpy().astype(bool)  # (B, W)
         empty = ~on_y.any(1)
         if margin is None or empty.all():
             h, w = H, W
