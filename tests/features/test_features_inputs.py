@@ -119,6 +119,22 @@ def test_input_forms_agree():
         assert torch.allclose(got.tip.nan_to_num(), ref.tip.nan_to_num())
 
 
+def test_mask_batch_forms_give_the_same_0_1_array():
+    """Every accepted form gives the same C-contiguous uint8 0/1 batch; a contiguous bool or
+    0/1 uint8 one is passed on without a copy, and a strided one is copied."""
+    m = draw(two_finger(-30.0))[None].astype(bool)
+    ref = m.astype(np.uint8)
+    forms = (m, ref, ref * 255, m.astype(np.float32), m.astype(np.int64), torch.from_numpy(m),
+             np.repeat(ref, 2, axis=2)[:, :, ::2])
+    for form in forms:
+        got = as_mask_batch(form)
+        assert got.dtype == np.uint8 and got.flags["C_CONTIGUOUS"]
+        assert np.array_equal(got, ref)
+    assert np.shares_memory(as_mask_batch(m), m) and np.shares_memory(as_mask_batch(ref), ref)
+    assert not np.shares_memory(as_mask_batch(forms[-1]), forms[-1])
+    assert not np.shares_memory(as_mask_batch(ref * 255), ref)
+
+
 @pytest.mark.parametrize("bad, err, match", [
     (np.zeros((H, W), bool), ShapeError, r"masks: expected \(N, H, W\).*mask\[None\]"),
     (np.zeros((1, 2, H, W), bool), ShapeError, r"masks: expected \(N, H, W\), got \(1, 2"),

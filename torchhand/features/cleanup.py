@@ -13,7 +13,8 @@ __all__ = ["as_mask_batch", "clean_mask", "refine_contour"]
 
 def as_mask_batch(masks: object) -> np.ndarray:
     """(N, H, W) bool / integer / float NumPy array or tensor of 0/1 (or 0/255 for uint8)
-    -> (N, H, W) uint8 of 0/1 (C-contiguous)."""
+    -> (N, H, W) uint8 of 0/1 (C-contiguous; the input's own memory where it is a contiguous
+    bool or 0/1 uint8 array, which the features only read)."""
     if isinstance(masks, torch.Tensor):
         arr = masks.detach().cpu().numpy()
     elif isinstance(masks, np.ndarray):
@@ -26,8 +27,12 @@ def as_mask_batch(masks: object) -> np.ndarray:
         raise ShapeError(f"masks: expected (N, H, W), got {tuple(arr.shape)}{hint}.")
     if arr.shape[1] < 3 or arr.shape[2] < 3:
         raise ShapeError(f"masks: expected images of at least 3 x 3 px, got {tuple(arr.shape)}.")
+    # masks already 0/1 are passed on as they are (no copy where contiguous): a batch of
+    # fresh full-size temporaries is slow to touch on some machines
     if arr.dtype == np.bool_:
-        return np.ascontiguousarray(arr, dtype=np.uint8)
+        return np.ascontiguousarray(arr).view(np.uint8)
+    if arr.dtype == np.uint8 and (arr.size == 0 or int(arr.max()) <= 1):
+        return np.ascontiguousarray(arr)
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"masks: expected a bool, integer or float array, got {arr.dtype}.")
     on = arr == 1
