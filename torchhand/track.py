@@ -560,16 +560,14 @@ class SilhouetteTracker:
         return CoarseResult(x, s, en, res.evaluated).take(order)
 
     def _palm_turns(self, centre: Tensor, feats: HandFeatures, target, g: torch.Generator,
-                    turns: int | None = None) -> CoarseResult:
-        """``turns`` (``track_palm_turns``) turns of the hand around ``centre`` (B, n), fingers
-        re-fitted."""
+                    turns: int) -> CoarseResult:
+        """``turns`` turns of the hand around ``centre`` (B, n), fingers re-fitted."""
         cfg = self.config
         q = centre[:, self.model.layout.q]
         pose_std = torch.cat([torch.full((len(q), 2), cfg.track_turn_shift_px, dtype=q.dtype),
                               q.norm(dim=-1, keepdim=True).expand(-1, 4)
                               * cfg.track_turn_quat_rel], -1)
         propose = (lambda x: self._propose(x, feats)) if self.proposals is not None else None
-        turns = cfg.track_palm_turns if turns is None else turns
         return palm_turns(self.matcher, centre, target, turns, g, pose_std, propose)
 
     def _carry(self, carried: tuple[Tensor, Tensor], predicted: Tensor) -> Tensor:
@@ -724,7 +722,9 @@ class SilhouetteTracker:
                     g_re = torch.Generator().manual_seed(cfg.seed * 100_003 + t)
                     hs, res = self._redetect(hs, res, feats, target, g_re, dtype, secs, wait)
                 if cfg.track_palm_turns:
-                    res = merge(res, self._palm_turns(res.x[:, 0], feats, target, g))
+                    turned = self._palm_turns(res.x[:, 0], feats, target, g,
+                                              cfg.track_palm_turns)
+                    res = merge(res, turned)
                 if cfg.track_refine_steps or cfg.track_palm_turns:
                     res = self._refine_tracked(res, target,
                                                prior if cfg.track_refine_prior else None)
