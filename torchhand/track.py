@@ -35,12 +35,12 @@ from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
 from .features.distance import SignedDistance
 from .filter.consider import persistent_cov, update_bias_gain
-from .filter.ekf import _update_impl
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
+from .tracker.outline_update import outline_update
 
 __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
 
@@ -122,6 +122,14 @@ class PipelineConfig:
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
     contour_iterations: int = 2
+    """Gauss–Newton iterations of the contour update (>= 1)."""
+    contour_backtracks: int = 3
+    """halvings of a contour update step that raises its robust cost before the step is
+    refused; the most probable hypothesis is iterated from its prediction and from the coarse
+    match, and keeps the end with the lower cost (0: every step taken, from the coarse match
+    alone). Unchecked, a start far from the prediction once took the palm from 64 × 80 to
+    129 × 151 px in one frame (~16σ), along the palm's size against the image scale, which
+    the silhouette hardly sees."""
     inject_below_energy: float = 0.0
     """tracked frames: the best coarse candidate becomes a new hypothesis when it is far from
     every hypothesis and its silhouette energy is lower than all of theirs by this (0: off;
@@ -228,7 +236,9 @@ class PipelineConfig:
     0.948 / 0.947 -> 0.951 / 0.951 and 5.44 / 5.16 -> 5.25 / 5.04°."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
-    prior is still the prediction): a far-off prediction is outside the outline's pull."""
+    prior is still the prediction): a far-off prediction is outside the outline's pull. The
+    outline update, where checked (``contour_backtracks``), goes from both and keeps the end
+    with the lower cost."""
     dtype: str = "float32"
     """of the coarse stage and the filter: "float32", or "float64" for reference runs (batched
     equals one at a time to ~1e-11 there; in float32 the refinement's steps can grow
@@ -248,10 +258,14 @@ class PipelineConfig:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
                              f"got {f!r}")
-        for name in ("track_palm_turns", "init_palm_turns"):
+        for name in ("track_palm_turns", "init_palm_turns", "contour_backtracks"):
             turns = getattr(self, name)
             if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
                 raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {turns!r}")
+        it = self.contour_iterations
+        if isinstance(it, bool) or not isinstance(it, int) or it < 1:
+            raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "
+                             f"{it!r}")
         k = self.kept_candidates
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
@@ -290,7 +304,7 @@ class SilhouetteTrack:
     coarse_energy: Tensor  # (B, T) best silhouette energy
     observed_rows: Tensor  # (B, T) rows of h filled from the features
     fingers_seen: Tensor  # (B, T) fingers matched to a protrusion
-    seconds: dict = field(default_factory=dict)  # time per stage
+    seconds: dict = field(default_factory=dict)  # time per stage, and counts of events
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
     filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
     # as fresh evidence (as ``std`` where persistent_outline_px is 0)
@@ -589,44 +603,35 @@ class SilhouetteTracker:
         return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
-                        start: Tensor | None = None) -> HypothesisSet:
+                        start: Tensor | None = None, secs: dict | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
         outline sample's signed distance to the mask boundary should be 0 (std
-        ``contour_std``, inflated for large residuals so a mismatched part pulls gently)."""
+        ``contour_std``, inflated for large residuals so a mismatched part pulls gently), its
+        steps checked against that robust cost (:mod:`torchhand.tracker.outline_update`). The
+        most probable hypothesis is also iterated from ``start`` (B, n), the coarse match."""
         cfg = self.config
         B, H, n = hs.mean.shape
-        prior_mean, prior_cov = hs.mean.reshape(B * H, n), hs.cov.reshape(B * H, n, n)
-        x_lin = prior_mean
-        if start is not None:  # the best hypothesis starts where the coarse match is, if closer
-            best = torch.arange(H)[None] == hs.best[:, None]
-            x_lin = torch.where(best[..., None], start[:, None].to(hs.mean), hs.mean)
-            x_lin = x_lin.reshape(B * H, n)
-        K = self.outline.K
-        info = None
-        cov = prior_cov
-        for it in range(cfg.contour_iterations):
-            p, J, vis = self.outline.points_and_jacobian(x_lin)  # (BH, K, 2), (BH, K, 2, n)
-            d, g, ok = sd.sample(p.reshape(B, H * K, 2))
-            d, g, ok = d.reshape(B * H, K), g.reshape(B * H, K, 2), ok.reshape(B * H, K)
-            Hm = (g[..., None] * J).sum(-2)  # (BH, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x
-            # which samples count, and how much, follows the current linearisation point
-            rows = vis & ok & (d.abs() < cfg.contour_saturation)
-            var = cfg.contour_std ** 2 * (1 + (d / (3 * cfg.contour_std)) ** 2)
-            y_hat = d + (Hm @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
-            x_lin, cov, info = _update_impl(prior_mean, prior_cov, torch.zeros_like(d), y_hat,
-                                            Hm, var, rows,
-                                            need_cov=it == cfg.contour_iterations - 1,
-                                            cov_R=var * cfg.contour_cov_factor
-                                            if cfg.contour_cov_factor != 1 else None)
-            x_lin = self.filter.ekf.retract(prior_mean, x_lin)
+        up = outline_update(self.outline, sd, hs.mean, hs.cov, std=cfg.contour_std,
+                            saturation=cfg.contour_saturation,
+                            iterations=cfg.contour_iterations,
+                            backtracks=cfg.contour_backtracks, retract=self.filter.ekf.retract,
+                            start=start, start_belief=hs.best,
+                            cov_factor=cfg.contour_cov_factor)
+        if secs is not None:  # how often the step control acted
+            for key, v in (("halved", up.halved), ("refused", up.refused),
+                           ("from_start", up.from_start)):
+                if v is not None:
+                    secs[f"outline_{key}"] = secs.get(f"outline_{key}", 0) + int(v.sum())
+        info = up.info
         ll = info.log_likelihood.reshape(B, H)
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
         M = hs.bias_gain
         if M is not None:  # the samples' repeating errors are the update's rows, in order
-            Hm = torch.where(info.observed[..., None], Hm, 0.0)
+            K = self.outline.K
+            Hm = torch.where(info.observed[..., None], up.Hm, 0.0)
             M = update_bias_gain(M.reshape(B * H, n, K), info.gain, Hm).reshape(B, H, n, K)
-        return hs.replace(mean=x_lin.reshape(B, H, n), cov=cov.reshape(B, H, n, n),
+        return hs.replace(mean=up.mean.reshape(B, H, n), cov=up.cov.reshape(B, H, n, n),
                           log_weight=lw, bias_gain=M)
 
     # ------------------------------------------------------------------------------ frames
@@ -745,7 +750,7 @@ class SilhouetteTracker:
                 margin = int(math.ceil(cfg.contour_saturation)) + 3
                 sd = SignedDistance(mask_t, dtype, margin=margin, workspace=self._sd_workspace)
                 self._sd_workspace = sd.workspace  # kept: its memory is touched already
-                hs = self._contour_update(hs, sd, start)
+                hs = self._contour_update(hs, sd, start, secs)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1

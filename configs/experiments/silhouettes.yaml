@@ -247,8 +247,12 @@ pipeline:
   # px: outline samples farther than this from the boundary are not used (a part the mask does
   # not show: occluded, or another model's hand).
   contour_saturation: 15.0
-  # Gauss-Newton iterations of the contour update.
+  # Gauss-Newton iterations of the contour update (>= 1).
   contour_iterations: 2
+  # halvings of a contour update step that raises its robust cost before the step is refused;
+  # the most probable hypothesis is iterated from its prediction and from the coarse match,
+  # and keeps the end with the lower cost (0: every step taken, from the coarse match alone).
+  contour_backtracks: 3
   # tracked frames: the best coarse candidate becomes a new hypothesis when it is far from every
   # hypothesis and its silhouette energy is lower than all of theirs by this (0: off; 0.02
   # rescued some sequences from the true start and lost others, on balance no gain).
