@@ -234,7 +234,9 @@ def test_analytic_gradient_of_exactly_tied_parts_is_not_doubled(scene):
     rest = [k for k in range(pr.S) if k not in (i, j)]
     for got, want in zip(g1[:3], g0[:3]):
         assert float((want[:, i] + want[:, j]).abs().amax()) > 1e-3
-        assert float((want[:, i] - want[:, j]).abs().amax()) < 1e-12  # autograd splits evenly
+        # autograd splits evenly where the copies' distances are equal to the bit; on some
+        # CPUs some pixels' are not (the copy sits in another lane of a vectorised loop), and
+        # there it gives one copy all. Either way the sum is what is compared.
         torch.testing.assert_close(got[:, i] + got[:, j], want[:, i] + want[:, j], rtol=1e-6,
                                    atol=1e-8)
         torch.testing.assert_close(got[:, rest], want[:, rest], rtol=1e-6, atol=1e-8)
