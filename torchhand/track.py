@@ -63,16 +63,16 @@ class PipelineConfig:
     """first frame: joint draws per finger and start in the coordinate search."""
     init_starts: int = 4
     """first frame: best global candidates the coordinate search refines."""
-    init_palm_turns: int = 0
+    init_palm_turns: int = 32
     """the first frame: palm poses drawn around its best candidate, fingers re-fitted, join
-    the refinement's pool, as ``track_palm_turns`` on the tracked frames (0: none). Silhouette
-    experiment, 100 seeds per user, the same sequences, 32 turns: candidate recall 0.953 /
-    0.953 -> 0.965 / 0.961, joint RMSE 5.28 / 5.38 -> 5.06 / 5.61°, median r13 error 1.89 /
-    1.59 -> 1.79 / 1.40 px; on the tapered hand recall 0.903 / 0.919 -> 0.904 / 0.917 (the
-    first six frames' 0.820 / 0.880 -> 0.847 / 0.907, 50 seeds per user). Once per sequence,
-    ~0.3 s at 1 thread. Off by default: on the tapered hand it gains nothing over the run, and
-    in a test scene of another hand with a forearm a different first frame let one sequence's
-    palm grow 1.8× in one update."""
+    the refinement's pool, as ``track_palm_turns`` on the tracked frames (0: none). Once per
+    sequence, ~0.3 s at 1 thread. Silhouette experiment, 50 seeds per user, the same
+    sequences, with the checked outline update (``contour_backtracks``): candidate recall
+    0.956 / 0.942 -> 0.966 / 0.951, joint RMSE 5.31 / 5.52 -> 5.38 / 5.12°; on the tapered
+    hand 0.870 / 0.903 -> 0.899 / 0.934 and 7.17 / 6.18 -> 6.42 / 5.55°. Before that update
+    checked its steps the turns were off: on the tapered hand they gained nothing, and in a
+    test scene of another hand with a forearm a different first frame let one sequence's palm
+    grow 2× in one update."""
     init_rounds: int = 2
     """first frame: rounds of the coordinate search (palm pose, then each finger)."""
     init_shift_std_px: float = 4.0

@@ -205,9 +205,9 @@ silhouettes:
   init_starts: 4
   # first frame: palm poses drawn around its best candidate, each with its fingers re-fitted
   # to the protrusions, join its refinement's pool, as track_palm_turns does on the tracked
-  # frames (0: none). 32: recall ~1 point higher on the model's primitives, none on a
-  # tapered hand; once per sequence.
-  init_palm_turns: 0
+  # frames (0: none). Once per sequence; 32: recall 1-3 points higher (with the checked
+  # outline update, contour_backtracks).
+  init_palm_turns: 32
   # first frame: rounds of the coordinate search (palm pose, then each finger).
   init_rounds: 2
   # first frame: px, std of the palm-pose block's wrist draws.
