@@ -193,3 +193,25 @@ def test_the_checked_update_batched_equals_one_at_a_time(scene):
             torch.testing.assert_close(one.cov[0], up.cov[2 * b + h], rtol=1e-10, atol=1e-12)
             assert one.halved[0] == up.halved[2 * b + h]
             assert one.refused[0] == up.refused[2 * b + h]
+
+
+def test_bad_arguments_say_which_and_what_was_expected(scene):
+    model, outline, sd, mean, cov, retract, masks = scene
+    kw = dict(std=STD, saturation=SAT, backtracks=3, retract=retract)
+    with pytest.raises(ValueError, match="iterations: expected an int >= 1"):
+        outline_update(outline, sd, mean[:, None], cov[:, None], iterations=0, **kw)
+    with pytest.raises(ValueError, match="start: expected"):
+        outline_update(outline, sd, mean[:, None], cov[:, None], iterations=1, start=mean,
+                       **kw)
+    with pytest.raises(ValueError, match="start: expected"):
+        outline_update(outline, sd, mean[:, None], cov[:, None], iterations=1,
+                       start=mean[:, None], start_belief=torch.zeros(3, dtype=torch.long), **kw)
+
+
+@pytest.mark.parametrize("field,bad", [("contour_backtracks", -1), ("contour_backtracks", 1.5),
+                                       ("contour_iterations", 0), ("contour_iterations", True)])
+def test_the_pipeline_config_checks_the_outline_update_settings(field, bad):
+    from torchhand.track import PipelineConfig
+
+    with pytest.raises(ValueError, match=f"PipelineConfig.{field}: expected an int"):
+        PipelineConfig(**{field: bad})

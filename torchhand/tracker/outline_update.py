@@ -132,6 +132,10 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
     B, H, n = prior_mean.shape
     x0 = prior_mean
     if start is not None:
+        if start_belief is None or start.shape != (B, n) or start_belief.shape != (B,):
+            raise ValueError(f"outline_update: start: expected (B, n) = {(B, n)} with "
+                             f"start_belief (B,), got {tuple(start.shape)} and "
+                             f"{None if start_belief is None else tuple(start_belief.shape)}")
         ar = torch.arange(B, device=prior_mean.device)
         sb = start_belief.to(prior_mean.device)
         start = start.to(prior_mean)
