@@ -259,9 +259,9 @@ class PipelineConfig:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
                              f"got {f!r}")
         for name in ("track_palm_turns", "init_palm_turns", "contour_backtracks"):
-            turns = getattr(self, name)
-            if isinstance(turns, bool) or not isinstance(turns, int) or turns < 0:
-                raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {turns!r}")
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {v!r}")
         it = self.contour_iterations
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "

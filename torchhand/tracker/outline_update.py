@@ -43,12 +43,11 @@ _COST_SLACK = 1e-3
 @dataclass
 class _Linearisation:
     """The outline at some states, rows ``(R,)``: distances ``d`` (R, K), their Jacobian
-    ``Hm`` (R, K, n), the samples that count ``rows`` (R, K), are visible ``vis`` and inside
-    the image ``inside`` (R, K), and the prior part of J, ``prior`` (R,)."""
+    ``Hm`` (R, K, n), the samples visible ``vis`` and inside the image ``inside`` (R, K), and
+    the prior part of J, ``prior`` (R,)."""
 
     d: Tensor
     Hm: Tensor
-    rows: Tensor
     vis: Tensor
     inside: Tensor
     prior: Tensor
@@ -65,8 +64,8 @@ class _Linearisation:
         return _Linearisation(*(getattr(self, name)[idx] for name in _FIELDS))
 
 
-_FIELDS = ("d", "Hm", "rows", "vis", "inside", "prior")
-_FIELDS_AT = ("d", "rows", "vis", "inside", "prior")  # all but the Jacobian
+_FIELDS = ("d", "Hm", "vis", "inside", "prior")
+_FIELDS_AT = ("d", "vis", "inside", "prior")  # all but the Jacobian
 
 
 def _no_worse(a: _Linearisation, b: _Linearisation, std: float, saturation: float) -> Tensor:
@@ -193,14 +192,13 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         if idx is not None:
             d, g, ok = d[idx], g[idx], ok[idx]
         Hm = (g[..., None] * J).sum(-2)  # (R, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x
-        rows = vis & ok & (d.abs() < saturation)
         prior = d.new_zeros(len(d))
         if backtracks > 0:  # (the unchecked update never compares costs)
             Li = L if idx is None else L[idx]
             e = x - (m if idx is None else m[idx])
             prior = torch.linalg.solve_triangular(Li, e[..., None], upper=False)[..., 0] \
                 .square().sum(-1)
-        return _Linearisation(d, Hm, rows, vis, ok, prior)
+        return _Linearisation(d, Hm, vis, ok, prior)
 
     x = x0.reshape(BH, n).clone()
     lin = linearise(x, None)
@@ -209,11 +207,12 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
     every = torch.arange(BH, device=dev)
     for it in range(iterations):
         last = it == iterations - 1
+        rows = lin.vis & lin.inside & (lin.d.abs() < saturation)  # the samples that count
         var = std ** 2 * (1 + (lin.d / (3 * std)) ** 2)
         # h linearised at x, evaluated at the prior mean: h(x) + H (x̄ - x)
         y_hat = lin.d + (lin.Hm @ (m - x).unsqueeze(-1)).squeeze(-1)
         x_new, cov, info = _update_impl(m, P, torch.zeros_like(lin.d), y_hat, lin.Hm, var,
-                                        lin.rows, need_cov=last,
+                                        rows, need_cov=last,
                                         cov_R=var * cov_factor if cov_factor != 1 else None)
         x_new = retract(m, x_new)
         Hm_used = lin.Hm
