@@ -520,3 +520,79 @@ def test_a_gain_for_less_noise_than_the_data_has_gets_its_true_covariance():
         assert np.abs(np.cov(err.T) - ref).max() < 0.03 * np.abs(ref).max()
     same = _update_impl(*args, cov_R=t(r))[1]
     assert_close(same, P0, rtol=1e-12, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ whitened form
+def _whitened_problem(rng, B=5, n=6, m=14):
+    P = np.stack([_spd(rng, n) for _ in range(B)])
+    P[:, :2] *= 1e-3  # two states known 1000× better than the rest, as shape is after a while
+    P[:, :, :2] *= 1e-3
+    H = rng.normal(size=(B, m, n))
+    var = rng.uniform(0.2, 2.0, size=(B, m))
+    mask = rng.uniform(size=(B, m)) > 0.3
+    return rng.normal(size=(B, n)), P, rng.normal(size=(B, m)), H, var, mask
+
+
+@pytest.mark.parametrize("cov_factor", [1.0, 2.5])
+def test_whitened_update_equals_the_covariance_form_in_numpy(cov_factor):
+    """``_update_whitened`` (solved in the state's dimension, Woodbury) against the textbook
+    update written in NumPy on the observed rows alone: ``S = H P Hᵀ + R``, ``K = P Hᵀ S⁻¹``,
+    Joseph form with the data's noise ``cov_factor · R``, and scipy's log-density of the
+    innovation; with ``need_cov=False`` the same mean."""
+    from torchhand.filter.ekf import _update_whitened
+
+    rng = np.random.default_rng(11)
+    mean, P, yh, H, var, mask = _whitened_problem(rng)
+    t = lambda v: torch.as_tensor(v, dtype=F64)  # noqa: E731
+    cov_R = t(var * cov_factor) if cov_factor != 1 else None
+    x, Pw, info = _update_whitened(t(mean), t(P), t(yh), t(H), t(var), torch.as_tensor(mask),
+                                   cov_R=cov_R)
+    x_only, none_P, none_info = _update_whitened(t(mean), t(P), t(yh), t(H), t(var),
+                                                 torch.as_tensor(mask), need_cov=False)
+    assert none_P is None and none_info is None
+    assert_close(x_only, x, rtol=1e-12, atol=1e-12)
+    assert info.S is None and bool(info.ok.all())
+    for b in range(len(mean)):
+        o = mask[b]
+        Hb, r = H[b][o], -yh[b][o]
+        S = Hb @ P[b] @ Hb.T + np.diag(var[b][o])
+        K = P[b] @ Hb.T @ np.linalg.inv(S)
+        IKH = np.eye(len(mean[b])) - K @ Hb
+        ref_P = IKH @ P[b] @ IKH.T + K @ np.diag(cov_factor * var[b][o]) @ K.T
+        assert_close(x[b], t(mean[b] + K @ r), rtol=1e-10, atol=1e-12)
+        assert_close(Pw[b], t(ref_P), rtol=1e-8, atol=1e-14)
+        gain = np.zeros((len(mean[b]), len(o)))
+        gain[:, o] = K
+        assert_close(info.gain[b], t(gain), rtol=1e-9, atol=1e-12)
+        ref_ll = multivariate_normal.logpdf(r, mean=np.zeros(o.sum()), cov=S)
+        assert_close(info.log_likelihood[b], torch.tensor(ref_ll, dtype=F64), rtol=1e-10,
+                     atol=1e-9)
+    assert torch.equal(info.observed, torch.as_tensor(mask))
+
+
+def test_whitened_update_equals_the_general_one_batched_and_in_float32():
+    """The same numbers as ``_update_impl`` (the (m, m) form) for a batch with many more
+    observations than states, in float64 and float32; a non-finite prediction drops its row,
+    and an element whose prior has no Cholesky factor keeps its prediction."""
+    from torchhand.filter.ekf import _update_impl, _update_whitened
+
+    rng = np.random.default_rng(12)
+    mean, P, yh, H, var, mask = _whitened_problem(rng, B=9, n=7, m=40)
+    yh[0, 3] = np.nan
+    for dtype, tol in ((F64, dict(rtol=1e-9, atol=1e-11)), (torch.float32,
+                                                            dict(rtol=2e-3, atol=2e-4))):
+        t = lambda v: torch.as_tensor(v, dtype=dtype)  # noqa: E731
+        args = (t(mean), t(P)), (t(yh), t(H), t(var), torch.as_tensor(mask))
+        ref = _update_impl(*args[0], torch.zeros_like(t(yh)), *args[1])
+        got = _update_whitened(*args[0], *args[1])
+        for a, b in ((ref[0], got[0]), (ref[1], got[1]), (ref[2].gain, got[2].gain),
+                     (ref[2].log_likelihood, got[2].log_likelihood)):
+            assert_close(b, a, **tol)
+        assert not bool(got[2].observed[0, 3])
+    bad = P.copy()
+    bad[4] = -np.eye(P.shape[-1])
+    t = lambda v: torch.as_tensor(v, dtype=F64)  # noqa: E731
+    x, Pw, info = _update_whitened(t(mean), t(bad), t(yh), t(H), t(var), torch.as_tensor(mask))
+    assert torch.equal(x[4], t(mean[4])) and torch.equal(Pw[4], t(bad[4]))
+    assert not bool(info.ok[4]) and bool(info.ok[:4].all())
+    assert torch.equal(info.gain[4], torch.zeros_like(info.gain[4]))

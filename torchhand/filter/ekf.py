@@ -93,7 +93,8 @@ class UpdateInfo:
     """Diagnostics of one update (filterpy's attributes, batched)."""
 
     innovation: Tensor  # (B, m) residual, zero where not observed
-    S: Tensor  # (B, m, m) innovation covariance (identity rows where not observed)
+    S: Tensor | None  # (B, m, m) innovation covariance (identity rows where not observed);
+    # None from an update that never forms it
     gain: Tensor  # (B, n, m) Kalman gain, zero columns where not observed
     log_likelihood: Tensor  # (B,) log N(r; 0, S) over the observed components
     observed: Tensor  # (B, m) bool, the components that took part
@@ -194,3 +195,67 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = -0.5 * ((z * z).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
     return x, P, UpdateInfo(r, S, K, ll, obs, ok)
+
+
+def _update_whitened(mean: Tensor, cov: Tensor, y_hat: Tensor, H: Tensor, R: Tensor,
+                     mask: Tensor, *, chol: tuple[Tensor, Tensor] | None = None,
+                     need_cov: bool = True, cov_R: Tensor | None = None
+                     ) -> tuple[Tensor, Tensor | None, UpdateInfo | None]:
+    """:func:`_update_impl` for many observations with a diagonal ``R``, solved in the state's
+    dimension: the same numbers where ``m`` > ``n`` at a fraction of the cost.
+
+    With the prior's Cholesky factor L (B, n, n), P̄ = L Lᵀ, and the whitened rows
+    ``G = R^-½ H L`` (B, m, n), ``S = R^½ (I + G Gᵀ) R^½``, and by Woodbury
+    ``K = L M⁻¹ Gᵀ R^-½`` with ``M = I + GᵀG`` (n, n; eigenvalues >= 1, so its factor is
+    well conditioned whatever P̄'s scales, and no P̄⁻¹ is formed). The posterior
+    ``P = L M⁻¹ Lᵀ`` is what the Joseph form gives for that gain, PSD by construction;
+    ``rᵀS⁻¹r = |r̃|² − |Lm⁻¹ Gᵀ r̃|²`` (``M = Lm Lmᵀ``, ``r̃ = R^-½ r``) and
+    ``log det S = Σ log R + log det M``. Measured at 768 beliefs, n = 31, m = 78 (2 threads):
+    ~30 against ~110 ms with the covariance, ~14 against ~120 ms for the mean alone.
+
+    ``y_hat`` (B, m) is the prediction of observations that are 0 (residual ``-y_hat``), ``R``
+    (B, m) their variances, ``mask`` (B, m) those that count. ``chol``: ``(L, ok)`` as
+    ``torch.linalg.cholesky_ex`` of ``cov`` gives them (``ok = info == 0``), if at hand; an
+    element whose ``cov`` has no factor keeps its prediction. ``need_cov=False`` returns the
+    mean alone (no covariance, no info), for an iterated update's inner steps. ``cov_R``: as
+    in :func:`_update_impl`, adds ``K (cov_R − R) Kᵀ`` (the Joseph form's difference).
+    ``info.S`` is None: nothing here forms the (m, m) matrix."""
+    B, n = mean.shape
+    eye_n = torch.eye(n, dtype=mean.dtype, device=mean.device)
+    if chol is None:
+        L, fail = torch.linalg.cholesky_ex(cov)
+        chol = (L, fail == 0)
+    L, L_ok = chol
+    L = torch.where(L_ok[:, None, None], L, eye_n)
+    obs = mask & torch.isfinite(y_hat) & torch.isfinite(H).all(-1)  # (B, m)
+    r = torch.where(obs, -y_hat, 0.0)  # (B, m)
+    R = torch.where(obs, R, 1.0)
+    w = torch.where(obs, R.rsqrt(), 0.0)  # unobserved rows whiten to zero: they drop out
+    G = (w.unsqueeze(-1) * torch.where(obs.unsqueeze(-1), H, 0.0)) @ L  # (B, m, n)
+    M = torch.baddbmm(eye_n.expand(B, n, n), G.mT, G)  # (B, n, n)
+    Lm, info = torch.linalg.cholesky_ex(M)
+    ok = (info == 0) & L_ok
+    Lm = torch.where(ok[:, None, None], Lm, eye_n)  # a failed element keeps its prediction
+    rt = (w * r).unsqueeze(-1)  # (B, m, 1) whitened residual
+    if not need_cov:  # x = x̄ + L M⁻¹ Gᵀ r̃ = x̄ + L Lm⁻ᵀ Lm⁻¹ Gᵀ r̃
+        v = torch.linalg.solve_triangular(Lm, G.mT @ rt, upper=False)  # (B, n, 1)
+        v = torch.where(ok[:, None, None], v, 0.0)
+        step = L @ torch.linalg.solve_triangular(Lm.mT, v, upper=True)
+        return mean + step.squeeze(-1), None, None
+    # Lm⁻¹ from one batched solve, then matrix products: faster on CPU than solving for the
+    # (n, m) and (n, n) right-hand sides themselves (and than a solve from the right)
+    Li = torch.linalg.solve_triangular(Lm, eye_n.expand(B, n, n), upper=False)  # (B, n, n)
+    Z = torch.where(ok[:, None, None], Li @ G.mT, 0.0)  # (B, n, m)  Lm⁻¹ Gᵀ
+    A = L @ Li.mT  # (B, n, n)  L Lm⁻ᵀ
+    v = Z @ rt  # (B, n, 1)
+    x = mean + (A @ v).squeeze(-1)
+    K = (A @ Z) * w.unsqueeze(-2)  # (B, n, m)
+    P = A @ A.mT
+    if cov_R is not None:
+        P = P + (K * torch.where(obs, cov_R - R, 0.0).unsqueeze(-2)) @ K.mT
+    P = torch.where(L_ok[:, None, None], symmetrize(P), cov)
+    q = (rt.squeeze(-1).square().sum(-1) - v.squeeze(-1).square().sum(-1))  # rᵀ S⁻¹ r
+    logdet = torch.where(obs, R.log(), 0.0).sum(-1) \
+        + 2.0 * torch.log(Lm.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    ll = -0.5 * (q + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
+    return x, P, UpdateInfo(r, None, K, ll, obs, ok)

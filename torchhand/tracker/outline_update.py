@@ -20,6 +20,10 @@ the start, and keeps the end with the lower J: the start helps where the predict
 off the silhouette, and cannot drag a belief that the prior holds well to a worse fit.
 ``backtracks=0`` is the unchecked update: every step taken, the start alone iterated.
 
+Each step is solved in the state's dimension (:func:`~torchhand.filter.ekf._update_whitened`,
+from the prior's Cholesky factor): there are more samples than states (78 against 31 for
+two_finger), and the inner steps need their means alone.
+
 Two points are compared on the same samples, those visible at either: a step that uncovers
 samples (a finger moved off the palm) would otherwise pay for each of them as if it had made
 the fit worse, and one that hides samples would be paid for hiding them.
@@ -32,7 +36,7 @@ from dataclasses import dataclass, fields
 import torch
 from torch import Tensor
 
-from ..filter.ekf import UpdateInfo, _update_impl
+from ..filter.ekf import UpdateInfo, _update_whitened
 
 __all__ = ["OutlineUpdate", "outline_cost", "outline_update"]
 
@@ -158,7 +162,8 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
     pick[own] = torch.where(use, alt, own)
     pick = pick[keep]
     info = up.info
-    info = UpdateInfo(*(getattr(info, f.name)[pick] for f in fields(UpdateInfo)))
+    info = UpdateInfo(*(None if (v := getattr(info, f.name)) is None else v[pick]
+                        for f in fields(UpdateInfo)))
     return OutlineUpdate(up.mean[pick], up.cov[pick], info, up.Hm[pick], up.halved[pick],
                          up.refused[pick], use)
 
@@ -172,12 +177,11 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
     m = prior_mean.reshape(BH, n)
     P = prior_cov.reshape(BH, n, n)
     dev = m.device
-    checked = torch.zeros(BH, dtype=torch.bool, device=dev)  # the rows whose steps are checked
-    L = None
-    if backtracks > 0:
-        L, bad = torch.linalg.cholesky_ex(P)
-        checked = bad == 0  # (a row whose prior is not positive definite takes every step)
-        L = torch.where(checked[:, None, None], L, torch.eye(n, dtype=m.dtype, device=dev))
+    # the prior's factor: the update's (solved in the state's dimension) and J's prior term
+    L, bad = torch.linalg.cholesky_ex(P)
+    pd = bad == 0  # (a row whose prior has no factor keeps it)
+    L = torch.where(pd[:, None, None], L, torch.eye(n, dtype=m.dtype, device=dev))
+    checked = pd if backtracks > 0 else torch.zeros_like(pd)  # the rows whose steps are checked
 
     def linearise(x: Tensor, idx: Tensor | None) -> _Linearisation:
         """The outline at states ``x`` (R, n) of rows ``idx`` (R,) (None: all BH, in order)."""
@@ -211,9 +215,9 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         var = std ** 2 * (1 + (lin.d / (3 * std)) ** 2)
         # h linearised at x, evaluated at the prior mean: h(x) + H (x̄ - x)
         y_hat = lin.d + (lin.Hm @ (m - x).unsqueeze(-1)).squeeze(-1)
-        x_new, cov, info = _update_impl(m, P, torch.zeros_like(lin.d), y_hat, lin.Hm, var,
-                                        rows, need_cov=last,
-                                        cov_R=var * cov_factor if cov_factor != 1 else None)
+        x_new, cov, info = _update_whitened(
+            m, P, y_hat, lin.Hm, var, rows, chol=(L, pd), need_cov=last,
+            cov_R=var * cov_factor if cov_factor != 1 else None)
         x_new = retract(m, x_new)
         Hm_used = lin.Hm
         if backtracks == 0:
