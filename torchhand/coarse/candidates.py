@@ -65,13 +65,29 @@ def project_to_constraints(model: HandModel, x: Tensor, iterations: int = 40,
     an2 = (Ac * Ac).sum(-1)  # (Kc,)
     touch = (Ac != 0).to(x.dtype).sum(0).clamp(min=1)  # (n,) coupled rows per entry
     x = torch.maximum(torch.minimum(x, hi_n), lo_n)
-    for _ in range(iterations if Ac.shape[0] else 0):
-        ax = x @ Ac.T  # (M, Kc)
+    if not Ac.shape[0] or not iterations:
+        return x.reshape(shape)
+    # only the rows that violate a coupled row iterate (most candidates satisfy them all);
+    # each row's iterations are its own, so the result is that of iterating them all
+    rows, xs = None, x  # the rows still iterating (indices into x; None: all) and their values
+    for _ in range(iterations):
+        ax = xs @ Ac.T  # (M', Kc)
         over = (ax - uc).clamp(min=0) - (lc - ax).clamp(min=0)  # + above, - below
-        if not bool((over.abs() > tol).any()):
+        bad = (over.abs() > tol).any(1)
+        if not bool(bad.any()):
             break
-        x = x - ((over / an2) @ Ac) / touch
-        x = torch.maximum(torch.minimum(x, hi_n), lo_n)
+        if not bool(bad.all()):
+            if rows is not None:  # the rows that are done go home (x is ours: made above)
+                x.index_copy_(0, rows, xs)
+            keep = bad.nonzero()[:, 0]
+            rows = keep if rows is None else rows.index_select(0, keep)
+            xs, over = xs.index_select(0, keep), over.index_select(0, keep)
+        xs = xs - ((over / an2) @ Ac) / touch
+        xs = torch.maximum(torch.minimum(xs, hi_n), lo_n)
+        if rows is None:
+            x = xs
+    if rows is not None:
+        x.index_copy_(0, rows, xs)
     return x.reshape(shape)
 
 

@@ -180,12 +180,13 @@ def distinct_top(x: Tensor, score: Tensor, K: int, radius: float, cols: Tensor) 
     free = score.clone()  # -inf: picked, near a pick, or invalid
     taken = torch.zeros(B, N, dtype=torch.bool, device=x.device)
     picks = []
+    xj = x[..., cols]  # (B, N, J) the joints, gathered once
     for _ in range(K):  # K picks, each over all B sequences and N candidates at once
         exhausted = torch.isneginf(free).all(1)
         i = torch.where(exhausted, rank.masked_fill(taken, N).argmin(1), free.argmax(1))
         picks.append(i)
         taken[ar, i] = True
-        near = joint_distance(x, x[ar, i][:, None], cols) < radius  # (B, N)
+        near = wrap_angle(xj - xj[ar, i][:, None]).abs().amax(-1) < radius  # (B, N)
         free = free.masked_fill(near | taken, -math.inf)
     idx = torch.stack(picks, 1)
     return idx.gather(1, rank.gather(1, idx).argsort(dim=1))
