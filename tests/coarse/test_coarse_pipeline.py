@@ -46,6 +46,27 @@ def test_projection_lands_inside_the_constraints(model):
     torch.testing.assert_close(inside, p, rtol=0, atol=1e-12)  # feasible points stay put
 
 
+def test_projection_of_a_batch_is_each_row_projected_alone(model):
+    """Rows leave the iteration as they come inside (the rest iterate on): a batch mixing
+    feasible rows, rows one step from feasible and rows that need many steps gives each row
+    what projecting it alone gives, with every iteration budget."""
+    g = torch.Generator().manual_seed(1)
+    x = torch.zeros(48, model.n, dtype=F64)
+    shape = model.rough_shape()
+    x[:, model.layout.shape] = shape
+    x[:, model.layout.theta] = torch.randn(48, 8, generator=g, dtype=F64) * 1.5
+    # the length ratios make half the rows take 30-40 iterations (the joints alone, one)
+    x[1::2, model.layout.shape] = shape * (1 + 0.3 * torch.randn(24, len(shape), generator=g,
+                                                                 dtype=F64))
+    x[::3] = project_to_constraints(model, x[::3], iterations=60)  # some already inside
+    for its in (1, 3, 33, 40):
+        batch = project_to_constraints(model, x.reshape(4, 12, -1), iterations=its)
+        alone = torch.cat([project_to_constraints(model, x[i:i + 1], iterations=its)
+                           for i in range(len(x))])
+        torch.testing.assert_close(batch.reshape(48, -1), alone, rtol=0, atol=1e-12)
+        assert not torch.equal(batch.reshape(48, -1), x)
+
+
 def test_prior_candidates_are_ordered_and_start_at_the_prediction(model, clip):
     x, _ = clip
     L = model.layout
