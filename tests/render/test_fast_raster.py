@@ -240,3 +240,44 @@ def test_analytic_gradient_of_exactly_tied_parts_is_not_doubled(scene):
         torch.testing.assert_close(got[:, i] + got[:, j], want[:, i] + want[:, j], rtol=1e-6,
                                    atol=1e-8)
         torch.testing.assert_close(got[:, rest], want[:, rest], rtol=1e-6, atol=1e-8)
+
+
+def test_union_winner_names_the_part_whose_value_it_took(scene):
+    """``_union(..., winner=True)``: at every pixel the union equals the value of the part the
+    winner map names (the palm's slab distance, or that capsule triple's distance, computed
+    here again from the part tables), no part named is farther than the union, and ties go to
+    the palm before a capsule."""
+    from torchhand.render.fast import _pairs, _part_tables, _union
+    from torchhand.render.soft import TILE
+
+    m, x, _ = scene
+    pr = grid_primitives(m, x, 0.5, None)
+    grid = grid_for(100, 150, F64, x.device)
+    Fc, hr, Fp, ph = _part_tables(pr)
+    pairs = _pairs(pr, grid, 7.0 + grid.half_diagonal, Fc, hr, Fp, ph)
+    hand, tile, Kp, _, tri_hp, tri_tile, tri_row = pairs
+    sdf, win = _union(grid, Fc, hr, Fp, ph, pairs, winner=True)
+    torch.testing.assert_close(sdf, _union(grid, Fc, hr, Fp, ph, pairs), rtol=0, atol=0)
+    # every part's value at every pixel of its pair, from the frames (1, x, y)
+    px = torch.stack([torch.ones_like(grid.basis[1]), grid.basis[1], grid.basis[2]]).to(F64)
+    corner = torch.stack([grid.tx, grid.ty], -1).to(F64)
+
+    def at(F, tiles):  # F (R, k, 3) rows over pixels (1, x, y) of tiles (R,)
+        c = corner[tiles]
+        return F[..., 0:1] + F[..., 1:2] * (c[:, None, 0:1] + px[1]) \
+            + F[..., 2:3] * (c[:, None, 1:2] + px[2])
+
+    palm = (at(Fp[hand[:Kp]], tile[:Kp]).abs() - ph[hand[:Kp]][..., None]).amax(1)  # (Kp, T²)
+    sw = at(Fc.view(-1, 2, 3)[tri_hp], tri_tile)  # (Q, 2, T²)
+    half, rad = hr.view(-1, 2)[tri_hp].unbind(-1)
+    e = (sw[:, 0].abs() - half[:, None]).clamp_min(0)
+    cap = (e * e + sw[:, 1] ** 2).sqrt() - rad[:, None]  # (Q, T²)
+    named = torch.where(win >= 0, cap[win.clamp_min(0).long(), torch.arange(TILE * TILE)],
+                        torch.cat([palm, sdf.new_full((len(sdf) - Kp, TILE * TILE), 1e9)]))
+    torch.testing.assert_close(named, sdf, rtol=0, atol=1e-9)
+    assert bool((win[Kp:] >= 0).all())  # pairs the palm does not reach
+    assert bool((tri_row[win[win >= 0].long()] == (win >= 0).nonzero()[:, 0]).all())
+    # the palm where it ties the best capsule, or is below it
+    best_cap = torch.full_like(sdf, float("inf")).scatter_reduce_(
+        0, tri_row[:, None].expand_as(cap), cap, "amin")
+    assert bool(((win[:Kp] == -1) == (palm <= best_cap[:Kp] + 1e-12)).all())

@@ -15,8 +15,11 @@ pixel, the slope of the five sums in the union's sdf and the part that is the un
 
 Those sum to gradients of the part tables ``(Fc, hr, Fp, ph)`` (:func:`~.fast._part_tables`), and
 autograd takes them on through the frames to the primitives and the states. Where two parts tie
-exactly, one of them takes the pixel (the palm before a capsule): a one-sided derivative.
-Only pixels with a slope are visited, about a quarter of the reached ones on the coarse grid.
+exactly, one of them takes the pixel (the palm before a capsule, then the first capsule): a
+one-sided derivative. The forward records which part the union took at each pixel (the
+``winner`` map of :func:`~.fast._union`), so the backward looks nothing up by comparing values.
+Only pixels in the soft edge and the distance band are evaluated, and only those with a slope
+are visited, about a quarter of the reached ones on the coarse grid.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from .fast import (
     _union,
 )
 from .primitives import Primitives
-from .soft import _EPS2, TILE
+from .soft import _EPS2, CUT, TILE
 
 __all__ = ["analytic_energy_sums"]
 
@@ -60,10 +63,10 @@ class _Sums(torch.autograd.Function):
         ctx.save_for_backward(Fc, hr, Fp, ph)
         if pairs is None:
             return out
-        sdf, palm, caps = _union(grid, Fc, hr, Fp, ph, pairs, parts=True)
+        sdf, win = _union(grid, Fc, hr, Fp, ph, pairs, winner=True)
         flat = _flat_tiles(target, seq, pairs[0], pairs[1])
         out.index_add_(0, pairs[0], _pair_sums(sdf.clone(), pairs[1], flat, target, sharpness))
-        ctx.values = sdf, palm, caps
+        ctx.values = sdf, win
         ctx.flat, ctx.target, ctx.k = flat, target, sharpness
         return out
 
@@ -73,49 +76,52 @@ class _Sums(torch.autograd.Function):
         Fc, hr, Fp, ph = ctx.saved_tensors
         if ctx.pairs is None:  # no part reaches the grid: no slope anywhere
             return tuple(torch.zeros_like(v) for v in (Fc, hr, Fp, ph)) + none
-        sdf, palm, caps = ctx.values
-        hand, tile, Kp, _, tri_hp, tri_tile, tri_row = ctx.pairs
-        gs = _sdf_slope(sdf, hand, tile, ctx.flat, ctx.target, ctx.k, G)  # (K, TILE²)
-        # most pixels have no slope (deep inside, far outside, no target near): NaN there
-        # leaves them out of the equality tests below
-        live = torch.where(gs != 0, sdf, float("nan"))
+        sdf, win = ctx.values
+        hand, tile, Kp, _, tri_hp, tri_tile, _ = ctx.pairs
+        # most pixels have no slope (deep inside, far outside, no target near); each of the
+        # others sends its slope to the part whose value the union took there
+        T2 = TILE * TILE
+        pix, g_all = _slopes(sdf, hand, tile, ctx.flat, ctx.target, ctx.k, G)  # (n,) each
+        part = win.view(-1).index_select(0, pix).long()  # -1 the palm, else a triple
         corners, basis = _tables(ctx.target.grid, Fc.dtype, Fc.device)
         gFp, gph = torch.zeros_like(Fp), torch.zeros_like(ph)
         gFc, ghr = torch.zeros_like(Fc), torch.zeros_like(hr)
-        # each live pixel's gradient goes to the part whose value the union took there
-        if palm is not None:
-            k, j = (palm == live[:Kp]).nonzero(as_tuple=True)
+        on_palm = part < 0
+        if Kp and bool(on_palm.any()):
+            at = pix[on_palm]
+            k, j = at // T2, at % T2
             h = hand.index_select(0, k)
             p1 = _pixels(corners, basis, tile.index_select(0, k), j)  # (n, 3): 1, x, y
-            u = (Fp.index_select(0, h) * p1[:, None]).sum(-1)  # (n, 3) slab coordinates
+            u = _rows_at(Fp.index_select(0, h), p1)  # (n, 3) slab coordinates
             slab = (u.abs() - ph.index_select(0, h)).argmax(1, keepdim=True)
-            flat_kj = k * (TILE * TILE) + j
-            g = gs.view(-1).index_select(0, flat_kj)
+            g = g_all[on_palm]
             row = h * 3 + slab[:, 0]
             gFp.view(-1, 3).index_add_(0, row, (g * u.gather(1, slab)[:, 0].sign())[:, None] * p1)
             gph.view(-1).index_add_(0, row, -g)
-            live.view(-1).index_fill_(0, flat_kj, float("nan"))  # taken
-        if caps is not None:
-            q, j = (caps == live.index_select(0, tri_row)).nonzero(as_tuple=True)
-            pix = tri_row.index_select(0, q) * TILE * TILE + j
-            ids = torch.arange(q.numel(), device=q.device)
-            first = torch.full((live.numel(),), q.numel(), dtype=torch.long, device=q.device)
-            first.scatter_reduce_(0, pix, ids, "amin")
-            one = first.index_select(0, pix) == ids
-            q, j, pix = q[one], j[one], pix[one]  # two capsules tie: the first takes it
+        if tri_hp.numel() and not bool(on_palm.all()):
+            cap = ~on_palm
+            q, j = part[cap], pix[cap] % T2
             hp = tri_hp.index_select(0, q)
             p1 = _pixels(corners, basis, tri_tile.index_select(0, q), j)
             F = Fc.view(-1, 2, 3).index_select(0, hp)
-            sw = (F * p1[:, None]).sum(-1)  # (n, 2): along and across the axis
+            sw = _rows_at(F, p1)  # (n, 2): along and across the axis
             s, w = sw[:, 0], sw[:, 1]
             e = (s.abs() - hr.view(-1).index_select(0, 2 * hp)).clamp_min(0)
-            g = gs.view(-1).index_select(0, pix)
+            g = g_all[cap]
             gr = g * (e * e + w * w + _EPS2).rsqrt()  # the general path's sqrt(· + ε)
             ge = gr * e
             dsw = torch.stack([ge * s.sign(), gr * w], -1)  # (n, 2)
-            gFc.view(-1, 2, 3).index_add_(0, hp, dsw[:, :, None] * p1[:, None, :])
+            # dsw ⊗ (1, x, y), stacked (a broadcast product of these shapes is ~3× slower)
+            outer = torch.stack([dsw, dsw * p1[:, 1:2], dsw * p1[:, 2:3]], -1)  # (n, 2, 3)
+            gFc.view(-1, 2, 3).index_add_(0, hp, outer)
             ghr.view(-1, 2).index_add_(0, hp, torch.stack([-ge, -g], -1))
         return (gFc, ghr, gFp, gph) + none
+
+
+def _rows_at(F: Tensor, p1: Tensor) -> Tensor:
+    """Frame rows (n, k, 3) at points (n, 3) ``(1, x, y)``: (n, k). Written out: a broadcast
+    product and sum over the last 3 is ~10× slower on CPU."""
+    return torch.addcmul(torch.addcmul(F[..., 0], F[..., 1], p1[:, 1:2]), F[..., 2], p1[:, 2:3])
 
 
 def _pixels(corners: Tensor, basis: Tensor, tile: Tensor, j: Tensor) -> Tensor:
@@ -125,21 +131,35 @@ def _pixels(corners: Tensor, basis: Tensor, tile: Tensor, j: Tensor) -> Tensor:
     return torch.stack([b[0], c[:, 0] + b[1], c[:, 1] + b[2]], -1)
 
 
-def _sdf_slope(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: float,
-               G: Tensor) -> Tensor:
-    """``Σ_j G[hand, j] ∂sum_j/∂sdf`` at every pixel of the K pairs: (K, TILE²).
+def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: float,
+            G: Tensor) -> tuple[Tensor, Tensor]:
+    """``Σ_j G[hand, j] ∂sum_j/∂sdf`` at the pixels of the K pairs where it is not 0:
+    ``(pix (n,), slope (n,))``, ``pix`` flat into (K, TILE²).
 
     The sums are ``Σ m t, Σ m, Σ m dt, Σ t clamp(sdf, 0, τ)/τ`` (and a count, constant) with the
-    stretched, clamped soft mask ``m`` of :func:`~torchhand.render.soft.soft_mask`."""
+    stretched, clamped soft mask ``m`` of :func:`~torchhand.render.soft.soft_mask`: ``m`` has a
+    slope only on the soft edge ``|sdf| < CUT / k`` and the distance term on ``0 <= sdf <= τ``,
+    so only the pixels of those bands (a few per cent wider, for round-off) are evaluated, by
+    the same formulas a dense evaluation uses."""
     grid, tau = target.grid, target.truncation
-    maps = target.maps.view(-1, 2, TILE * TILE).index_select(0, flat)
-    t, dt = maps[:, 0], maps[:, 1]
-    g = G.index_select(0, hand)  # (K, 5)
-    sig = torch.sigmoid(sdf * -k)
+    T2 = TILE * TILE
+    edge = 1.01 * CUT / k + 1e-6
+    band = (sdf > -edge) & (sdf <= max(edge, tau))
+    pix = band.view(-1).nonzero()[:, 0]
+    pair, j = pix // T2, pix % T2
+    d = sdf.view(-1).index_select(0, pix)
+    row = flat.index_select(0, pair) * (2 * T2) + j  # the pixel's t in the (R, 2, T²) maps
+    maps = target.maps.reshape(-1)
+    t, dt = maps.index_select(0, row), maps.index_select(0, row + T2)
+    # the upstream gradient per pixel, a column at a time (1-D gathers are much the fastest)
+    g0, g1, g2, g3 = G[:, :4].T.contiguous().index_select(1, hand.index_select(0, pair))
+    sig = torch.sigmoid(d * -k)
     raw = (sig - _EPS) * _STRETCH
     dm = torch.where((raw > 0) & (raw < 1), sig * (1 - sig) * (-k * _STRETCH), 0.0)
     if not grid.all_valid:
-        dm = torch.where(grid.valid.index_select(0, tile), dm, 0.0)
-    slope = dm * (g[:, 0, None] * t + g[:, 1, None] + g[:, 2, None] * dt)
-    near = (sdf >= 0) & (sdf <= tau)
-    return slope + torch.where(near, t * (g[:, 3, None] / tau), 0.0)
+        dm = torch.where(grid.valid.view(-1).index_select(0, tile.index_select(0, pair) * T2 + j),
+                         dm, 0.0)
+    slope = dm * (g0 * t + g1 + g2 * dt)
+    slope = slope + torch.where((d >= 0) & (d <= tau), t * (g3 / tau), 0.0)
+    keep = (slope != 0).nonzero()[:, 0]
+    return pix.index_select(0, keep), slope.index_select(0, keep)

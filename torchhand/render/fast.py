@@ -168,15 +168,18 @@ def _raster(pr: Primitives, grid: Grid, reach: float):
 
 
 def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
-           parts: bool = False):
+           winner: bool = False):
     """The union's sdf (K, TILE²) on the pairs of :func:`_pairs` (``pairs``, its result), from
-    the part tables of :func:`_part_tables`. ``parts``: ``(sdf, palm (Kp, TILE²), capsules
-    (Q, TILE²))`` instead, the parts' own values (None where there are none), from which the
-    union took its values exactly."""
+    the part tables of :func:`_part_tables`. ``winner``: ``(sdf, win)`` instead, ``win``
+    (K, TILE²) int32 the part whose value the union took at each pixel: -1 the palm, else the
+    capsule triple's index (into ``pairs``' ``tri_*``). Ties go to the palm, then to the
+    triple first in order (the lowest rank), as a strict ``<`` over the blocks gives them."""
     hand, tile, Kp, blocks, tri_hp, tri_tile, _ = pairs
     K = hand.numel()
     corners, basis = _tables(grid, Fc.dtype, Fc.device)
     sdf = Fc.new_empty(K, TILE * TILE)
+    win = torch.full((K, TILE * TILE), -1, dtype=torch.int32, device=Fc.device) \
+        if winner else None
     if Kp:
         h = hand[:Kp]
         F = _shifted(Fp.index_select(0, h), corners.index_select(0, tile[:Kp]))
@@ -184,8 +187,6 @@ def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
         out = sdf[:Kp]
         torch.maximum(v[:, 0], v[:, 1], out=out)
         torch.maximum(out, v[:, 2], out=out)
-    palm = sdf[:Kp].clone() if parts and Kp else None
-    d = None
     Q = tri_hp.numel()
     if Q:
         F = _shifted(Fc.view(-1, 2, 3).index_select(0, tri_hp), corners.index_select(0, tri_tile))
@@ -195,15 +196,21 @@ def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
         e = s.abs_().sub_(P[:, 0, None]).clamp_min_(0)
         d = e.mul_(e).addcmul_(w, w).sqrt_().sub_(P[:, 1, None])  # (Q, TILE²)
         q, fresh = 0, True  # the non-palm rows hold nothing until their first block
+        ids = torch.arange(Q, dtype=torch.int32, device=Fc.device)[:, None] if winner else None
         for lo, hi in blocks:
             n = hi - lo
             if lo == Kp and fresh:
                 sdf[lo:hi].copy_(d[q:q + n])
+                if winner:
+                    win[lo:hi] = ids[q:q + n]
                 fresh = False
             else:
+                if winner:
+                    won = d[q:q + n] < sdf[lo:hi]
+                    torch.where(won, ids[q:q + n], win[lo:hi], out=win[lo:hi])
                 torch.minimum(sdf[lo:hi], d[q:q + n], out=sdf[lo:hi])
             q += n
-    return (sdf, palm, d) if parts else sdf
+    return (sdf, win) if winner else sdf
 
 
 def fast_tiled_sdf(pr: Primitives, grid: Grid, cutoff: float) -> tuple[Tensor, Tensor, Tensor]:
