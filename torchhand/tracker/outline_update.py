@@ -195,7 +195,9 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         d, g, ok = d.reshape(BH, K), g.reshape(BH, K, 2), ok.reshape(BH, K)
         if idx is not None:
             d, g, ok = d[idx], g[idx], ok[idx]
-        Hm = (g[..., None] * J).sum(-2)  # (R, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x
+        # (R, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x, written out (a broadcast product summed over the 2
+        # image axes is ~3× slower)
+        Hm = torch.addcmul(g[..., 0, None] * J[..., 0, :], g[..., 1, None], J[..., 1, :])
         prior = d.new_zeros(len(d))
         if backtracks > 0:  # (the unchecked update never compares costs)
             Li = L if idx is None else L[idx]
