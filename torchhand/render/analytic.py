@@ -42,6 +42,9 @@ from .soft import _EPS2, CUT, TILE
 
 __all__ = ["analytic_energy_sums"]
 
+_T2_BITS = (TILE * TILE).bit_length() - 1  # a flat (pair, pixel) index >> this is the pair
+assert 1 << _T2_BITS == TILE * TILE, "TILE² must be a power of two"
+
 
 def analytic_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
                          cutoff: float) -> Tensor:
@@ -87,27 +90,28 @@ class _Sums(torch.autograd.Function):
         gFp, gph = torch.zeros_like(Fp), torch.zeros_like(ph)
         gFc, ghr = torch.zeros_like(Fc), torch.zeros_like(hr)
         on_palm = part < 0
-        if Kp and bool(on_palm.any()):
-            at = pix[on_palm]
-            k, j = at // T2, at % T2
+        # (one nonzero per set, then gathers: each boolean index would scan again)
+        i_palm, i_cap = on_palm.nonzero()[:, 0], (~on_palm).nonzero()[:, 0]
+        if Kp and i_palm.numel():
+            at = pix.index_select(0, i_palm)
+            k, j = at >> _T2_BITS, at & (T2 - 1)
             h = hand.index_select(0, k)
             p1 = _pixels(corners, basis, tile.index_select(0, k), j)  # (n, 3): 1, x, y
             u = _rows_at(Fp.index_select(0, h), p1)  # (n, 3) slab coordinates
             slab = (u.abs() - ph.index_select(0, h)).argmax(1, keepdim=True)
-            g = g_all[on_palm]
+            g = g_all.index_select(0, i_palm)
             row = h * 3 + slab[:, 0]
             gFp.view(-1, 3).index_add_(0, row, (g * u.gather(1, slab)[:, 0].sign())[:, None] * p1)
             gph.view(-1).index_add_(0, row, -g)
-        if tri_hp.numel() and not bool(on_palm.all()):
-            cap = ~on_palm
-            q, j = part[cap], pix[cap] % T2
+        if tri_hp.numel() and i_cap.numel():
+            q, j = part.index_select(0, i_cap), pix.index_select(0, i_cap) & (T2 - 1)
             hp = tri_hp.index_select(0, q)
             p1 = _pixels(corners, basis, tri_tile.index_select(0, q), j)
             F = Fc.view(-1, 2, 3).index_select(0, hp)
             sw = _rows_at(F, p1)  # (n, 2): along and across the axis
             s, w = sw[:, 0], sw[:, 1]
             e = (s.abs() - hr.view(-1).index_select(0, 2 * hp)).clamp_min(0)
-            g = g_all[cap]
+            g = g_all.index_select(0, i_cap)
             gr = g * (e * e + w * w + _EPS2).rsqrt()  # the general path's sqrt(· + ε)
             ge = gr * e
             dsw = torch.stack([ge * s.sign(), gr * w], -1)  # (n, 2)
@@ -146,7 +150,7 @@ def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: fl
     edge = 1.01 * CUT / k + 1e-6
     band = (sdf > -edge) & (sdf <= max(edge, tau))
     pix = band.view(-1).nonzero()[:, 0]
-    pair, j = pix // T2, pix % T2
+    pair, j = pix >> _T2_BITS, pix & (T2 - 1)
     d = sdf.view(-1).index_select(0, pix)
     row = flat.index_select(0, pair) * (2 * T2) + j  # the pixel's t in the (R, 2, T²) maps
     maps = target.maps.reshape(-1)
