@@ -18,6 +18,10 @@ against one ragged OpenCV-rendered mask of the true pose:
 * ``torchhand_general``: the general (autograd-capable) path on the same input, for reference.
 * ``torchhand_from_states``: ``silhouette_scores`` from the states, i.e. with the forward
   kinematics (pytorch-kinematics) and projection included (default fast path).
+* ``torchhand_grad``: value *and* gradient w.r.t. the primitives (energy, then ``backward``),
+  by the analytic backward of ``torchhand.render.analytic``, as each gradient step of the
+  coarse refinement needs it; ``torchhand_general_grad`` the same through autograd of the
+  general path, its peer in the same run (``grad_ratio_analytic_vs_autograd_{64,128}``).
 * ``opencv``: the peer, one image at a time: ``cv2.fillConvexPoly`` of the same primitives
   (6 stadium polygons and the palm's ``cv2.convexHull``, 8-bit sub-pixel coordinates prepared
   beforehand, as the torchhand row gets its primitives) and IoU against the mask in NumPy.
@@ -107,6 +111,17 @@ def measure_torchhand(model, x, target_mask: np.ndarray, res: int, repeats: int,
     chunk = auto_chunk(model, target.grid)
     out["torchhand_general"] = N / time_call(
         lambda: energy_of_primitives(prg, 1, target, chunk=chunk), max(1, repeats // 2))
+    # value and gradient w.r.t. the primitives (what each step of the refinement needs): the
+    # analytic backward (default) against autograd through the general path
+    def grad_step(analytic: bool) -> None:
+        p = Primitives(*(t.detach().clone().requires_grad_(True)
+                         for t in (pr.a, pr.b, pr.radius, pr.centre, pr.gen)), pr.finger)
+        energy_of_primitives(p, 1, target, analytic=analytic,
+                             chunk=None if analytic else chunk).sum().backward()
+
+    out["torchhand_grad"] = N / time_call(lambda: grad_step(True), repeats)
+    out["torchhand_general_grad"] = N / time_call(lambda: grad_step(False),
+                                                  max(1, repeats // 2))
     with torch.no_grad():
         fk = time_call(lambda: grid_primitives(model, x, scale, None), repeats)
     out["fk_projection_ms"] = 1e3 * fk
@@ -164,12 +179,19 @@ def main(argv=None) -> dict:
         rows[f"render_score_torchhand_from_states_{res}"] = r["torchhand_from_states"]
         rows[f"render_score_torchhand_general_{res}"] = r["torchhand_general"]
         rows[f"render_score_opencv_{res}"] = r["opencv"]
+        rows[f"render_grad_torchhand_{res}"] = r["torchhand_grad"]
+        rows[f"render_grad_torchhand_general_{res}"] = r["torchhand_general_grad"]
+        res_out[f"grad_ratio_analytic_vs_autograd_{res}"] = (r["torchhand_grad"]
+                                                             / r["torchhand_general_grad"])
         res_out[f"render_ratio_vs_opencv_{res}"] = r["torchhand"] / r["opencv"]
         res_out[f"fk_projection_ms_{res}"] = r["fk_projection_ms"]
         line = (f"{res}x{res}: torchhand {r['torchhand']:.0f}/s (from states "
                 f"{r['torchhand_from_states']:.0f}/s, FK+projection {r['fk_projection_ms']:.0f} "
                 f"ms, general path {r['torchhand_general']:.0f}/s, chunk {r['chunk']}), opencv "
-                f"{r['opencv']:.0f}/s, ratio {res_out[f'render_ratio_vs_opencv_{res}']:.2f}")
+                f"{r['opencv']:.0f}/s, ratio {res_out[f'render_ratio_vs_opencv_{res}']:.2f}; "
+                f"value and gradient {r['torchhand_grad']:.0f}/s (autograd through the general "
+                f"path {r['torchhand_general_grad']:.0f}/s, ratio "
+                f"{res_out[f'grad_ratio_analytic_vs_autograd_{res}']:.2f})")
         if "torchhand_compiled" in r:
             rows[f"render_score_torchhand_compiled_{res}"] = r["torchhand_compiled"]
             res_out[f"render_ratio_vs_opencv_compiled_{res}"] = r["torchhand_compiled"] / r["opencv"]
