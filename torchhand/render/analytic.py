@@ -143,7 +143,7 @@ def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: fl
     The sums are ``Σ m t, Σ m, Σ m dt, Σ t clamp(sdf, 0, τ)/τ`` (and a count, constant) with the
     stretched, clamped soft mask ``m`` of :func:`~torchhand.render.soft.soft_mask`: ``m`` has a
     slope only on the soft edge ``|sdf| < CUT / k`` and the distance term on ``0 <= sdf <= τ``,
-    so only the pixels of those bands (a few per cent wider, for round-off) are evaluated, by
+    so only the pixels of those bands (1 % wider, for round-off) are evaluated, by
     the same formulas a dense evaluation uses."""
     grid, tau = target.grid, target.truncation
     T2 = TILE * TILE
@@ -155,7 +155,7 @@ def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: fl
     row = flat.index_select(0, pair) * (2 * T2) + j  # the pixel's t in the (R, 2, T²) maps
     maps = target.maps.reshape(-1)
     t, dt = maps.index_select(0, row), maps.index_select(0, row + T2)
-    # the upstream gradient per pixel, a column at a time (1-D gathers are much the fastest)
+    # the upstream gradient of each pixel's hand, the four sums that have a slope: (4, n)
     g0, g1, g2, g3 = G[:, :4].T.contiguous().index_select(1, hand.index_select(0, pair))
     sig = torch.sigmoid(d * -k)
     raw = (sig - _EPS) * _STRETCH
