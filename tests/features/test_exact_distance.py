@@ -26,6 +26,17 @@ def test_exact_distance_equals_the_euclidean_distance_in_float64():
         np.testing.assert_array_equal(exact_distance(m), want)
 
 
+def test_exact_distance_is_exact_over_a_thousand_pixels():
+    """Distances past 1024 px (squared in float64 there, float32 below) are scipy's too."""
+    m = np.ones((1100, 1100), np.uint8)
+    m[0, 0] = m[5, 900] = 0
+    want = ndimage.distance_transform_edt(m).astype(np.float32)
+    assert want.max() > 1024
+    np.testing.assert_array_equal(exact_distance(m), want)
+    np.testing.assert_array_equal(exact_distance(m[:700, :700]),
+                                  ndimage.distance_transform_edt(m[:700, :700]).astype(np.float32))
+
+
 def test_exact_distance_of_a_mask_without_zeros_is_cv2s_constant():
     full = np.ones((5, 7), np.uint8)
     assert (exact_distance(full) > 1e4).all()

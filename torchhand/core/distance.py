@@ -22,6 +22,13 @@ def exact_distance(mask: np.ndarray) -> np.ndarray:
 
     A mask with no zero pixel gives cv2's large constant, as ``cv2.distanceTransform``."""
     d = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    if d.size and float(d.max()) >= 2048.0:  # no zero pixel (cv2's constant), or huge images
+    top = float(d.max()) if d.size else 0.0
+    if top >= 2048.0:  # no zero pixel (cv2's constant), or huge images
         return d
-    return np.sqrt(np.rint(np.square(d, dtype=np.float64))).astype(np.float32)
+    if top >= 1024.0:
+        return np.sqrt(np.rint(np.square(d, dtype=np.float64))).astype(np.float32)
+    # d² < 2²⁰: float32 holds it to 1/16 px², far from the 1/2 that rounding must stay under,
+    # and its sqrt of an exact integer rounds as float64's does (4× faster than float64)
+    q = np.square(d)
+    np.rint(q, out=q)
+    return np.sqrt(q, out=q)
