@@ -159,8 +159,9 @@ def downsample_masks(masks: Tensor, scale: float) -> Tensor:
     return (Fn.avg_pool2d(m[:, None], f)[:, 0] > 0.5).float()
 
 
-def joint_distance(a: Tensor, b: Tensor, cols: Tensor) -> Tensor:
-    """max |Δθ| (rad, wrapped) over joint entries ``cols`` of (..., n) states."""
+def joint_distance(a: Tensor, b: Tensor, cols: Tensor | slice) -> Tensor:
+    """max |Δθ| (rad, wrapped) over joint entries ``cols`` of (..., n) states (a slice of
+    them: no copy)."""
     return wrap_angle(a[..., cols] - b[..., cols]).abs().amax(-1)
 
 
@@ -186,7 +187,7 @@ def distinct_top(x: Tensor, score: Tensor, K: int, radius: float, cols: Tensor) 
         i = torch.where(exhausted, rank.masked_fill(taken, N).argmin(1), free.argmax(1))
         picks.append(i)
         taken[ar, i] = True
-        near = wrap_angle(xj - xj[ar, i][:, None]).abs().amax(-1) < radius  # (B, N)
+        near = joint_distance(xj, xj[ar, i][:, None], slice(None)) < radius  # (B, N)
         free = free.masked_fill(near | taken, -math.inf)
     idx = torch.stack(picks, 1)
     return idx.gather(1, rank.gather(1, idx).argsort(dim=1))
