@@ -85,6 +85,8 @@ class _AnchoredChain:
         # per frame: anchor node, rotation from the anchor Ra (3, 3), offset c (3,), G (3, J)
         anchor, Ra, c, G = [], [], [], []
         nodes = []  # revolute frames: (parent node, Rc, c, G, axis, dof, depth)
+        # per DOF: the node whose rotation carries its axis (-1 the root) and that axis there
+        dof_node, dof_axis = [-1] * J, [np.zeros(3)] * J
         for f in range(len(parent)):
             Sr, St = so[f, :3, :3], so[f, :3, 3]
             if parent[f] < 0:
@@ -97,11 +99,13 @@ class _AnchoredChain:
                 depth = 0 if a < 0 else nodes[a][6] + 1
                 nodes.append((a, R0 @ Sr, c0 + R0 @ St, G0.copy(), axes[dof[f]], dof[f], depth))
                 anchor.append(len(nodes) - 1)
+                dof_node[dof[f]], dof_axis[dof[f]] = len(nodes) - 1, axes[dof[f]]
                 Ra.append(np.eye(3)), c.append(np.zeros(3)), G.append(np.zeros((3, J)))
                 continue
             Gf = G0.copy()
             if kind[f] == 2:
                 Gf[:, dof[f]] += R0 @ Sr @ axes[dof[f]]
+                dof_node[dof[f]], dof_axis[dof[f]] = a, R0 @ Sr @ axes[dof[f]]
             anchor.append(a), Ra.append(R0 @ Sr), c.append(c0 + R0 @ St), G.append(Gf)
         kw = dict(dtype=chain.axes.dtype, device=chain.axes.device)
         t = lambda v: torch.tensor(np.asarray(v), **kw)  # noqa: E731
@@ -118,12 +122,20 @@ class _AnchoredChain:
                                 t([nodes[i][1] for i in ids]), t([nodes[i][2] for i in ids]),
                                 t([nodes[i][3] for i in ids]), _skew(t([nodes[i][4] for i in ids])),
                                 torch.tensor([nodes[i][5] for i in ids], device=kw["device"])))
+        self.dof_slot = torch.tensor([slot[a] for a in dof_node], device=kw["device"])  # (J,)
+        self.dof_axis = t(dof_axis)  # (J, 3) in that slot's frame
         self.point_slot = torch.tensor([slot[anchor[f]] for f in fr], device=kw["device"])
         self.point_c = t([c[f] for f in fr])  # (P, 3) in the anchor's frame
         self.point_G = t([G[f] for f in fr])  # (P, 3, J)
 
     def positions(self, q: Tensor) -> Tensor:
         """(B, J) DOF values -> (B, P, 3) positions of the chosen frames."""
+        return self.positions_and_axes(q)[0]
+
+    def positions_and_axes(self, q: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(B, J) DOF values -> positions of the chosen frames (B, P, 3), and every DOF's
+        world axis (B, J, 3) and a point on that axis (B, J, 3): a revolute DOF's pivot (for a
+        prismatic one, its anchor's origin)."""
         B = q.shape[0]
         eye = torch.eye(3, dtype=q.dtype, device=q.device)
         Rs, ps = [eye.expand(B, 1, 3, 3)], [q.new_zeros(B, 1, 3)]
@@ -137,9 +149,11 @@ class _AnchoredChain:
                 Rp, pp = Rs[-1][:, par], ps[-1][:, par]
                 R, p = Rp @ Rc @ rot, pp + (Rp @ off[..., None])[..., 0]
             Rs.append(R), ps.append(p)
-        R_all, p_all = torch.cat(Rs, 1)[:, self.point_slot], torch.cat(ps, 1)[:, self.point_slot]
+        R_nodes, p_nodes = torch.cat(Rs, 1), torch.cat(ps, 1)  # (B, slots, 3, 3), (B, slots, 3)
+        R_all, p_all = R_nodes[:, self.point_slot], p_nodes[:, self.point_slot]
         off = self.point_c + torch.einsum("pij,bj->bpi", self.point_G, q)  # (B, P, 3)
-        return p_all + (R_all @ off[..., None])[..., 0]
+        axis = (R_nodes[:, self.dof_slot] @ self.dof_axis[..., None])[..., 0]  # (B, J, 3)
+        return p_all + (R_all @ off[..., None])[..., 0], axis, p_nodes[:, self.dof_slot]
 
 
 def _skew(v: Tensor) -> Tensor:
@@ -326,13 +340,10 @@ class Kinematics:
             ``(p (B, P, 3), dp_dx (B, P, 3, n))``. For a revolute DOF j with world axis z_j at
             o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
         """
-        chain, fidx, M, mask = self._tables(x)[:4]
+        chain, fidx, M, mask, anchored = self._tables(x)
         pp, jj, col, scale, rev = self._pairs(chain, mask, M)
-        T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)  # (L, B, 4, 4)
-        p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
-        Td = T[chain._dof_frame_indices]  # (J, B, 4, 4)
-        z = (Td[..., :3, :3] @ chain.axes[:, None, :, None]).squeeze(-1).transpose(0, 1)  # (B,J,3)
-        o = Td[..., :3, 3].transpose(0, 1)  # (B, J, 3)
+        # the revolute frames alone (the same poses as pk's general FK, several times faster)
+        p, z, o = anchored.positions_and_axes(x.detach() @ M.T)  # (B, P|J|J, 3)
         # only the (point, DOF) pairs where the DOF moves the point (~1/6 of all pairs)
         zj = z[:, jj]  # (B, Q, 3)
         lever = p[:, pp] - o[:, jj]  # (B, Q, 3)
