@@ -103,9 +103,9 @@ class _AnchoredChain:
                 Ra.append(np.eye(3)), c.append(np.zeros(3)), G.append(np.zeros((3, J)))
                 continue
             Gf = G0.copy()
-            if kind[f] == 2:
-                Gf[:, dof[f]] += R0 @ Sr @ axes[dof[f]]
+            if kind[f] == 2:  # a slide along its axis, seen from the anchor
                 dof_node[dof[f]], dof_axis[dof[f]] = a, R0 @ Sr @ axes[dof[f]]
+                Gf[:, dof[f]] += dof_axis[dof[f]]
             anchor.append(a), Ra.append(R0 @ Sr), c.append(c0 + R0 @ St), G.append(Gf)
         kw = dict(dtype=chain.axes.dtype, device=chain.axes.device)
         t = lambda v: torch.tensor(np.asarray(v), **kw)  # noqa: E731
@@ -130,12 +130,20 @@ class _AnchoredChain:
 
     def positions(self, q: Tensor) -> Tensor:
         """(B, J) DOF values -> (B, P, 3) positions of the chosen frames."""
-        return self.positions_and_axes(q)[0]
+        R, p = self._nodes(q)
+        return self._points(q, R, p)
 
     def positions_and_axes(self, q: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """(B, J) DOF values -> positions of the chosen frames (B, P, 3), and every DOF's
         world axis (B, J, 3) and a point on that axis (B, J, 3): a revolute DOF's pivot (for a
         prismatic one, its anchor's origin)."""
+        R, p = self._nodes(q)
+        axis = (R[:, self.dof_slot] @ self.dof_axis[..., None])[..., 0]  # (B, J, 3)
+        return self._points(q, R, p), axis, p[:, self.dof_slot]
+
+    def _nodes(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        """The root and the revolute frames, level by level: rotations (B, slots, 3, 3) and
+        origins (B, slots, 3)."""
         B = q.shape[0]
         eye = torch.eye(3, dtype=q.dtype, device=q.device)
         Rs, ps = [eye.expand(B, 1, 3, 3)], [q.new_zeros(B, 1, 3)]
@@ -149,11 +157,12 @@ class _AnchoredChain:
                 Rp, pp = Rs[-1][:, par], ps[-1][:, par]
                 R, p = Rp @ Rc @ rot, pp + (Rp @ off[..., None])[..., 0]
             Rs.append(R), ps.append(p)
-        R_nodes, p_nodes = torch.cat(Rs, 1), torch.cat(ps, 1)  # (B, slots, 3, 3), (B, slots, 3)
-        R_all, p_all = R_nodes[:, self.point_slot], p_nodes[:, self.point_slot]
+        return torch.cat(Rs, 1), torch.cat(ps, 1)
+
+    def _points(self, q: Tensor, R: Tensor, p: Tensor) -> Tensor:
+        """The chosen frames' positions (B, P, 3) from the nodes of :meth:`_nodes`."""
         off = self.point_c + torch.einsum("pij,bj->bpi", self.point_G, q)  # (B, P, 3)
-        axis = (R_nodes[:, self.dof_slot] @ self.dof_axis[..., None])[..., 0]  # (B, J, 3)
-        return p_all + (R_all @ off[..., None])[..., 0], axis, p_nodes[:, self.dof_slot]
+        return p[:, self.point_slot] + (R[:, self.point_slot] @ off[..., None])[..., 0]
 
 
 def _skew(v: Tensor) -> Tensor:
@@ -315,7 +324,7 @@ class Kinematics:
             ``theta`` entry ``k``; ``axis`` is a unit vector. Not differentiable (geometry for
             decisions, like the ambiguity test).
         """
-        chain, fidx, M = self._tables(x)[:3]
+        _, _, M, _, anchored = self._tables(x)
         key = ("theta_dofs", x.device)
         if key not in self._cache:
             col = M.abs().argmax(1)  # (Jdof,) state entry of each DOF
@@ -324,11 +333,8 @@ class Kinematics:
                                for k in range(th.stop - th.start)])
             self._cache[key] = dof
         dof = self._cache[key]
-        T = chain.forward_kinematics_tensor(x.detach() @ M.T, analytical_grad=False)
-        p = T[fidx, :, :3, 3].transpose(0, 1)  # (B, P, 3)
-        Td = T[chain._dof_frame_indices[dof]]  # (J, B, 4, 4)
-        axis = (Td[..., :3, :3] @ chain.axes[dof][:, None, :, None]).squeeze(-1)
-        return p, Td[..., :3, 3].transpose(0, 1), axis.transpose(0, 1)
+        p, axis, origin = anchored.positions_and_axes(x.detach() @ M.T)  # (B, P|Jdof|Jdof, 3)
+        return p, origin[:, dof], axis[:, dof]
 
     def points_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Positions and their geometric Jacobian w.r.t. the state.
@@ -340,7 +346,7 @@ class Kinematics:
             ``(p (B, P, 3), dp_dx (B, P, 3, n))``. For a revolute DOF j with world axis z_j at
             o_j, ``dp/dq_j = z_j × (p - o_j)``; for a prismatic one ``dp/dq_j = z_j``.
         """
-        chain, fidx, M, mask, anchored = self._tables(x)
+        chain, _, M, mask, anchored = self._tables(x)
         pp, jj, col, scale, rev = self._pairs(chain, mask, M)
         # the revolute frames alone (the same poses as pk's general FK, several times faster)
         p, z, o = anchored.positions_and_axes(x.detach() @ M.T)  # (B, P|J|J, 3)
