@@ -2,7 +2,7 @@
 """Track hands from silhouettes rendered by an independent (OpenCV) renderer; report metrics.
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
-        [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3]]
+        [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -53,14 +53,18 @@ def main(argv=None) -> int:
                     help="with --tapered: finger radius change from base to tip (%(default)s)")
     ap.add_argument("--forearm", type=float, default=0.0,
                     help="with --tapered: a forearm this many palm heights long (%(default)s)")
+    ap.add_argument("--thickness", type=float, default=1.0,
+                    help="with --tapered: finger radii as a multiple of the model's "
+                         "(%(default)s)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
-    if not a.tapered and (a.forearm or a.taper != 0.4):
-        ap.error("--taper and --forearm need --tapered")
+    if not a.tapered and (a.forearm or a.taper != 0.4 or a.thickness != 1):
+        ap.error("--taper, --forearm and --thickness need --tapered")
     try:
-        look = TaperedHand(taper=a.taper, forearm=a.forearm) if a.tapered else None
+        look = (TaperedHand(taper=a.taper, forearm=a.forearm, thickness=a.thickness)
+                if a.tapered else None)
     except ValueError as err:
         ap.error(str(err))
     torch.set_num_threads(a.threads)

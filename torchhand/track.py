@@ -27,7 +27,8 @@ from torch import Tensor
 
 from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
                                 project_to_constraints)
-from .coarse.correspondence import FingerTable, ObservationConfig, SilhouetteObservations
+from .coarse.correspondence import (FingerTable, ObservationConfig, SilhouetteObservations,
+                                    finger_scale)
 from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             joint_distance, merge, palm_turns, subset_target)
@@ -43,6 +44,8 @@ from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
 
 __all__ = ["SilhouetteTracker", "SilhouetteTrack", "PipelineConfig"]
+
+_WIDTH_WINDOW = 64  # frames whose protrusion widths set a sequence's finger thickness
 
 
 def _default_tracker() -> TrackerConfig:
@@ -234,6 +237,18 @@ class PipelineConfig:
     (each user in a batch of its own), candidate recall 0.945 / 0.936 -> 0.948 / 0.943 and
     joint RMSE 5.25 / 5.66 -> 5.11 / 5.13°; on the experiment's own (both users in one batch)
     0.948 / 0.947 -> 0.951 / 0.951 and 5.44 / 5.16 -> 5.25 / 5.04°."""
+    adapt_finger_thickness: bool = False
+    """each sequence's model fingers take the thickness its silhouettes show: the median
+    over the last 64 frames of the matched protrusions' widths against the model finger's
+    (:attr:`~torchhand.coarse.correspondence.SilhouetteObservations.width_ratio`, fingers seen
+    whole), clamped to 0.5-2, scales the finger capsules' radii in the coarse energy and the
+    outline samples from the next frame on (``SilhouetteTrack.finger_scale``). For a hand
+    whose fingers are thinner or thicker than the model file's, which otherwise loses its
+    absolute size: fingers 0.7× the model's (tapered hand, 20 seeds per user) give a median
+    r13 error of 9-11 px with the file's thickness. Off by default: under weak perspective
+    only image scale × size is seen, and a known finger thickness is what fixes the absolute
+    size; measured, the width ratio takes on the tracked scale's error (on the model's own
+    masks 1.23 / 1.03 for the two users, median) and the shape drifts (r13 1.5 -> 5 px)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -274,6 +289,9 @@ class PipelineConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
                                  f"{v!r}")
+        if not isinstance(self.adapt_finger_thickness, bool):
+            raise ValueError(f"PipelineConfig.adapt_finger_thickness: expected true or false, "
+                             f"got {self.adapt_finger_thickness!r}")
         if not isinstance(self.track_carry, bool):
             raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
                              f"{self.track_carry!r}")
@@ -308,6 +326,9 @@ class SilhouetteTrack:
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
     filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
     # as fresh evidence (as ``std`` where persistent_outline_px is 0)
+    finger_scale: Tensor | None = None  # (B, T) the fingers' thickness over the model's as
+    # measured up to each frame, which the next frame uses (adapt_finger_thickness; 1 where it
+    # is off, or until a finger is seen whole)
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -603,7 +624,8 @@ class SilhouetteTracker:
         return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
-                        start: Tensor | None = None, secs: dict | None = None) -> HypothesisSet:
+                        start: Tensor | None = None, secs: dict | None = None,
+                        finger_scale: Tensor | None = None) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
         outline sample's signed distance to the mask boundary should be 0 (std
         ``contour_std``, inflated for large residuals so a mismatched part pulls gently), its
@@ -616,7 +638,7 @@ class SilhouetteTracker:
                             iterations=cfg.contour_iterations,
                             backtracks=cfg.contour_backtracks, retract=self.filter.ekf.retract,
                             start=start, start_belief=hs.best,
-                            cov_factor=cfg.contour_cov_factor)
+                            cov_factor=cfg.contour_cov_factor, finger_scale=finger_scale)
         if secs is not None:  # how often the step control acted
             for key, v in (("halved", up.halved), ("refused", up.refused),
                            ("from_start", up.from_start)):
@@ -679,7 +701,9 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov", "own")}
+                               "fingers", "cov", "own", "fscale")}
+        ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
+        fscale = None  # (B,) the fingers' thickness over the model's, once seen
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
@@ -694,7 +718,7 @@ class SilhouetteTracker:
                 pending = workers.submit(masks[:, t + 1])
             mask_t = cut_forearm(masks[:, t], feats) if cfg.cut_forearm else masks[:, t]
             t1 = time.perf_counter()
-            target = self.matcher.target(mask_t, dtype)
+            target = self.matcher.target(mask_t, dtype).with_finger_scale(fscale)
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
                 hs = self._with_bias_gain(self._initial_set(res))
@@ -750,7 +774,10 @@ class SilhouetteTracker:
                 margin = int(math.ceil(cfg.contour_saturation)) + 3
                 sd = SignedDistance(mask_t, dtype, margin=margin, workspace=self._sd_workspace)
                 self._sd_workspace = sd.workspace  # kept: its memory is touched already
-                hs = self._contour_update(hs, sd, start, secs)
+                hs = self._contour_update(hs, sd, start, secs, fscale)
+            if cfg.adapt_finger_thickness:  # for the next frame: this one's fit used the last
+                ratios = ratios[-(_WIDTH_WINDOW - 1):] + [sobs.width_ratio]
+                fscale = finger_scale(torch.cat(ratios, 1))
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
@@ -759,6 +786,7 @@ class SilhouetteTracker:
             ar = torch.arange(B)
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
             out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
+            out["fscale"].append(torch.ones(B, dtype=dtype) if fscale is None else fscale)
             if hs.bias_gain is not None and cfg.persistent_outline_px > 0:
                 # the estimate as before; its covariance with the repeating errors' part
                 c_b = self.filter.ekf.reported(hs.mean[ar, bi], persistent_cov(
@@ -780,5 +808,5 @@ class SilhouetteTracker:
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
-                               st("cov") if keep_cov else None, st("own"))
+                               st("cov") if keep_cov else None, st("own"), st("fscale"))
 

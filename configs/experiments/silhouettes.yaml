@@ -180,6 +180,9 @@ pipeline:
     joint_margin_px: 3.0
     # the tip is observed only if no other point of the finger lies this much farther out.
     curl_margin_px: 4.0
+    # px added to a protrusion's measured width for its ratio to the model finger's (the width
+    # is measured between the boundary pixels' centres, each about half a pixel inside).
+    width_offset_px: 1.0
   # silhouette feature extraction (lengths in px).
   features:
     # P, the slots per image (the most confident fingers are kept).
@@ -313,6 +316,12 @@ pipeline:
   # same 100 sequences per user: recall 0.945 / 0.936 -> 0.948 / 0.943; on the experiment's
   # own, 0.948 / 0.947 -> 0.951 / 0.951.
   track_keep_mirror: true
+  # each sequence's model fingers take the thickness its silhouettes show (the median width
+  # of the matched protrusions against the model finger's), for a hand whose fingers are
+  # thinner or thicker than the model file's. Off by default: under weak perspective a known
+  # finger thickness is what fixes the hand's absolute size, and on the model's own masks the
+  # measured ratio takes on the tracked scale's error (median r13 error 1.5 -> 5 px).
+  adapt_finger_thickness: false
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

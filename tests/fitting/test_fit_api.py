@@ -113,6 +113,9 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     assert out.mean.shape == (2, 3, m.n) and out.cov.shape == (2, 3, m.n, m.n)
     torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)
     assert torch.isfinite(out.mean).all() and out.hypotheses.min() >= 1
+    # the fingers' thickness the fit used: the model file's unless asked to adapt
+    assert out.finger_scale.shape == (2, 3) and (out.finger_scale == 1).all()
+    assert out.arrays(1)["finger_scale"].shape == (3,)
 
 
 def test_filtering_only_the_keypoint_rows_equals_hiding_the_others():

@@ -27,7 +27,7 @@ from ..features.lines import fit_line
 from ..features.types import HandFeatures
 from ..model.hand import HandModel
 
-__all__ = ["ObservationConfig", "SilhouetteObservations", "FingerTable"]
+__all__ = ["ObservationConfig", "SilhouetteObservations", "FingerTable", "finger_scale"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,10 @@ class ObservationConfig:
     """centreline samples this close to a joint are left out of both segments."""
     curl_margin_px: float = 4.0
     """the tip is observed only if no other point of the finger lies this much farther out."""
+    width_offset_px: float = 1.0
+    """added to a protrusion's measured width for its ratio to the model finger's: the width
+    is measured between the centres of the boundary pixels, each about half a pixel inside
+    the edge (on the model's own masks the ratio's median is then 1.02, 0.93 without)."""
 
     def __post_init__(self):
         check_config_numbers(self, skip=("use_palm_lines",))
@@ -84,6 +88,9 @@ class FingerTable:
         edges = [e.name for e in spec.palm.outline]
         self.palm_comp = torch.tensor([obs.component(f"palm:{e}") for e in edges])
         self.n_points = obs.n_points
+        # (F,) each finger's mean link diameter, px at image scale 1
+        self.thickness = torch.zeros(self.F, dtype=torch.float64).index_add(
+            0, lk.finger, lk.thickness) / self.n_links
 
 
 @dataclass
@@ -94,6 +101,7 @@ class SilhouetteObservations:
     std: Tensor  # (B, m) noise std per row
     visible: Tensor  # (B, C) bool
     match: Tensor  # (B, F) protrusion slot of each finger, -1 = none
+    width_ratio: Tensor  # (B, F) matched protrusion's width / the model finger's, NaN = none
 
     @staticmethod
     def build(model: HandModel, table: FingerTable, feats: HandFeatures, x_ref: Tensor,
@@ -157,6 +165,10 @@ class SilhouetteObservations:
         y[:, rows] = torch.where(use_tip[..., None], t_obs, yb)
         std[:, rows] = cfg.tip_std
         vis[:, tc] = use_tip
+        # --- how thick the hand's fingers are against the model's, where a finger shows whole
+        ratio = (take(width, slot) + cfg.width_offset_px) / (
+            table.thickness.to(dev, dt)[None] * scale[:, None])
+        width_ratio = torch.where(use_tip & torch.isfinite(ratio), ratio, math.nan)
 
         # --- segment axes: cut the matched centreline at the reference joints
         cl = take(feats.centreline.to(dev, dt), slot)  # (B, F, L, 2)
@@ -247,4 +259,13 @@ class SilhouetteObservations:
         vis[:, wc] = w_ok
         rows_vis = obs.rows(vis)
         y = torch.where(rows_vis, y, math.nan)
-        return SilhouetteObservations(y, std, vis, torch.where(has, match, -1))
+        return SilhouetteObservations(y, std, vis, torch.where(has, match, -1), width_ratio)
+
+
+def finger_scale(ratios: Tensor, lo: float = 0.5, hi: float = 2.0) -> Tensor:
+    """How thick each sequence's fingers are against the model's, from ``ratios`` (B, N) of
+    :attr:`SilhouetteObservations.width_ratio` (NaN = none): their median, clamped to
+    ``[lo, hi]``; 1 where there is none. The median: a protrusion of two fingers side by side
+    measures twice one finger's width, and such frames are common."""
+    med = torch.nanmedian(ratios, dim=1).values
+    return torch.where(torch.isfinite(med), med.clamp(lo, hi), torch.ones_like(med))

@@ -121,6 +121,9 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
             "observed_rows_per_frame": float(track.observed_rows.double().mean()),
+            **({} if (fs := getattr(track, "finger_scale", None)) is None else {
+                # the fingers' thickness over the model's (adapt_finger_thickness; else 1)
+                "finger_scale_last_frame_median": float(fs[:, -1].median())}),
             "finite": bool(torch.isfinite(track.mean).all())}
 
 

@@ -40,6 +40,7 @@ class FitOutput:
     keypoint_names: tuple[str, ...]  # (K,)
     model: str
     cov: Tensor | None = None  # (B, T, n, n) when asked for
+    finger_scale: Tensor | None = None  # (B, T) silhouette fits: finger thickness / the model's
 
     @property
     def shape(self) -> Tensor:
@@ -52,8 +53,9 @@ class FitOutput:
         out = {"mean": self.mean[i, :T], "std": self.std[i, :T], "keypoints": self.keypoints[i, :T],
                "hypotheses": self.hypotheses[i, :T], "flags": self.flags[i, :T]}
         out = {k: v.cpu().numpy() for k, v in out.items()}
-        if self.cov is not None:
-            out["cov"] = self.cov[i, :T].cpu().numpy()
+        for k in ("cov", "finger_scale"):
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)[i, :T].cpu().numpy()
         out["names"] = np.array(self.names)
         out["is_shape"] = self.is_shape.cpu().numpy()
         out["keypoint_names"] = np.array(self.keypoint_names)
@@ -165,5 +167,7 @@ def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress) -> FitOutp
     flags = _flags(tr.spawned, tr.rejected, torch.zeros_like(tr.spawned), tr.observed_rows == 0,
                    (tr.observed_rows > 0) & (tr.fingers_seen < n_fingers))
     dtype = getattr(torch, cfg.dtype)
-    return _output(m, tr.mean.to(dtype), tr.std.to(dtype),
-                   None if tr.cov is None else tr.cov.to(dtype), tr.n_live, flags)
+    out = _output(m, tr.mean.to(dtype), tr.std.to(dtype),
+                  None if tr.cov is None else tr.cov.to(dtype), tr.n_live, flags)
+    out.finger_scale = tr.finger_scale.to(dtype)
+    return out

@@ -14,6 +14,8 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
     flags (T,) uint8            SPAWNED | REJECTED | PRUNED | UNOBSERVED | PARTIAL bits
     model ()                    model name
     cov (T, n, n)               only when asked for
+    finger_scale (T,)           silhouette fits: the fingers' thickness over the model file's,
+                                measured up to each frame (1 unless adapt_finger_thickness)
 """
 
 from __future__ import annotations

@@ -76,8 +76,11 @@ class OutlineSamples:
         self.K = len(self.side_capsule) + len(self.cap_capsule) + len(self.box_coef)
 
     # ------------------------------------------------------------------------------------
-    def points_and_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n)."""
+    def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None
+                            ) -> tuple[Tensor, Tensor, Tensor]:
+        """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n);
+        ``finger_scale`` (B,): each hand's finger radii as a multiple of the model's (None: 1).
+        """
         model = self.model
         L = model.layout
         cam = model.camera
@@ -97,11 +100,13 @@ class OutlineSamples:
         ddh = (proj @ (db - da)) / ell[..., None]  # (B, S, 2, n)
         dnh = torch.stack([-ddh[..., 1, :], ddh[..., 0, :]], -2)
         # radius: thickness/2 times the image scale (|q|², or fixed for orthographic)
-        ht = self.half_thick.to(dt).to(dev)
+        ht = self.half_thick.to(dt).to(dev).expand(B, -1)  # (B, S)
+        if finger_scale is not None:
+            ht = ht * finger_scale.to(dt).to(dev)[:, None]
         r = ht * cam.image_scale(q)[:, None]  # (B, S)
-        dr = torch.zeros(B, len(ht), n, dtype=dt, device=dev)
+        dr = torch.zeros(B, ht.shape[1], n, dtype=dt, device=dev)
         if cam.kind != "orthographic":  # ∂|q|²/∂q = 2q
-            dr[..., L.q] = ht[None, :, None] * 2 * q[:, None, :]
+            dr[..., L.q] = ht[..., None] * 2 * q[:, None, :]
         # sides
         c, f, sg = self.side_capsule.to(dev), self.side_f.to(dt).to(dev), \
             self.side_sign.to(dt).to(dev)

@@ -17,7 +17,7 @@ there and the (B, N, H, W) stack is never stored.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -62,6 +62,9 @@ class Target:
         maps: (B, n_t, 2, TILE²) t and dt packed, for one gather per chunk.
         count: (B, n_t) target pixels per tile; total: (B,) per mask.
         truncation: τ, grid px.
+        finger_scale: (B,) the finger capsules' radius for this mask's hand, as a multiple of
+            the model's, or None for 1 (a hand with thinner or thicker fingers than the model
+            file's; :meth:`with_finger_scale`).
     """
 
     mask: Tensor
@@ -72,6 +75,15 @@ class Target:
     total: Tensor
     truncation: float
     grid: Grid
+    finger_scale: Tensor | None = None
+
+    def with_finger_scale(self, scale: Tensor | None) -> "Target":
+        """The same target, its hands' finger radii ``scale`` (B,) times the model's."""
+        if scale is not None:
+            check_shape(scale, "B", name="finger_scale", dims={"B": self.B},
+                        hint="one radius factor per mask")
+            scale = scale.to(self.t)
+        return replace(self, finger_scale=scale)
 
     @property
     def B(self) -> int:
@@ -172,6 +184,8 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
     N = pr.M // B
     grid, tau = target.grid, target.truncation
     seq = torch.arange(B, device=pr.a.device).repeat_interleave(N)  # (B N,) sequence of a hand
+    if target.finger_scale is not None:  # each hand's fingers as thick as its mask's hand
+        pr = replace(pr, radius=pr.radius * target.finger_scale.to(pr.radius)[seq, None])
     cutoff = max(tau, CUT / k)
     sums = []
 

@@ -5,7 +5,8 @@ state), drawn as a different hand would look:
 
 - each finger **tapers** from its base to its tip (radius ``1 + taper/2`` of the model's at the
   base, ``1 - taper/2`` at the tip, linear in the link's rank along the finger): trapezoids,
-  with a disc at every joint and a rounder, thinner tip;
+  with a disc at every joint and a rounder, thinner tip; ``thickness`` scales every finger's
+  radius (a hand with thinner or thicker fingers than the model's);
 - the **palm** is the box's outline with its corners rounded off (radius ``palm_round`` of
   its projected width), not a sharp hexagon;
 - an optional **forearm** leaves the palm at a narrower wrist and runs ``forearm`` palm
@@ -42,13 +43,15 @@ class TaperedHand:
     """forearm length in palm heights (0: none)."""
     wrist_width: float = 0.8
     """the forearm's width at the wrist, as a fraction of the palm's."""
+    thickness: float = 1.0
+    """every finger's radius as a multiple of the model's (before the taper)."""
 
     def __post_init__(self):
-        for name, hi in (("taper", 1.5), ("palm_round", 0.5), ("forearm", 100.0),
-                         ("wrist_width", 2.0)):
+        for name, lo, hi in (("taper", 0, 1.5), ("palm_round", 0, 0.5), ("forearm", 0, 100.0),
+                             ("wrist_width", 0, 2.0), ("thickness", 0.25, 3.0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= hi:
-                raise ValueError(f"TaperedHand.{name}: expected a number in [0, {hi}], "
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise ValueError(f"TaperedHand.{name}: expected a number in [{lo}, {hi}], "
                                  f"got {v!r}")
 
 
@@ -145,7 +148,7 @@ def render_tapered_masks(model: HandModel, x: Tensor, height: int = 240, width: 
     img, corners, ppm, arm_px = projected_geometry(model, x.reshape(B * T, -1), arm)
     lk = model.links
     fa, fb = _radii(model, look.taper)
-    r = 0.5 * lk.thickness.numpy() * ppm[:, None]  # (M, S) model radius, px
+    r = 0.5 * look.thickness * lk.thickness.numpy() * ppm[:, None]  # (M, S) radius, px
     a, b = img[:, lk.start.numpy()], img[:, lk.end.numpy()]  # (M, S, 2)
     ra, rb = r * fa, r * fb
     d = b - a

@@ -110,7 +110,8 @@ def outline_cost(d: Tensor, visible: Tensor, inside: Tensor, std: float,
 def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: float,
                    saturation: float, iterations: int, backtracks: int, retract,
                    start: Tensor | None = None, start_belief: Tensor | None = None,
-                   cov_factor: float = 1.0) -> OutlineUpdate:
+                   cov_factor: float = 1.0, finger_scale: Tensor | None = None
+                   ) -> OutlineUpdate:
     """Iterated, cost-checked outline update of B × H beliefs.
 
     Args:
@@ -126,6 +127,8 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
             mask, or None.
         cov_factor: the samples' variance the posterior covariance assumes, as a multiple of
             the gain's (Joseph form; 1: the same).
+        finger_scale: (B,) each mask's hand's finger radii as a multiple of the model's, or
+            None for 1.
 
     Returns:
         An :class:`OutlineUpdate`, rows ``B·H`` (belief ``h`` of mask ``b`` at ``b·H + h``).
@@ -150,7 +153,7 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
             prior_cov = torch.cat([prior_cov, prior_cov[ar, sb][:, None]], 1)
             x0 = torch.cat([x0, start[:, None]], 1)
     up, lin = _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations,
-                       backtracks, retract, cov_factor)
+                       backtracks, retract, cov_factor, finger_scale)
     if start is None or backtracks == 0:
         return up
     # per mask, the start's chain (row H) replaces its belief's (row sb) where it ends lower
@@ -169,7 +172,7 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
 
 
 def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations, backtracks,
-             retract, cov_factor) -> tuple[OutlineUpdate, _Linearisation]:
+             retract, cov_factor, finger_scale=None) -> tuple[OutlineUpdate, _Linearisation]:
     """The iterations of :func:`outline_update` from ``x0`` (B, H, n); also, where checked, the
     outline at the means they end at (its Jacobian: at the last linearisation)."""
     B, H, n = prior_mean.shape
@@ -182,10 +185,12 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
     pd = bad == 0  # (a row whose prior has no factor keeps it)
     L = torch.where(pd[:, None, None], L, torch.eye(n, dtype=m.dtype, device=dev))
     checked = pd if backtracks > 0 else torch.zeros_like(pd)  # the rows whose steps are checked
+    fs = None if finger_scale is None else finger_scale.to(m).repeat_interleave(H)  # (BH,)
 
     def linearise(x: Tensor, idx: Tensor | None) -> _Linearisation:
         """The outline at states ``x`` (R, n) of rows ``idx`` (R,) (None: all BH, in order)."""
-        p, J, vis = outline.points_and_jacobian(x)  # (R, K, 2), (R, K, 2, n), (R, K)
+        p, J, vis = outline.points_and_jacobian(  # (R, K, 2), (R, K, 2, n), (R, K)
+            x, None if fs is None else fs if idx is None else fs[idx])
         if idx is not None:  # the maps are per mask: place the rows among all B·H
             p_all = p.new_zeros(BH, K, 2)
             p_all[idx] = p
