@@ -59,7 +59,8 @@ class ObservationConfig:
     width_offset_px: float = 1.0
     """added to a protrusion's measured width for its ratio to the model finger's: the width
     is measured between the centres of the boundary pixels, each about half a pixel inside
-    the edge (on the model's own masks the ratio's median is then 1.02, 0.93 without)."""
+    the edge (on the model's own masks, at the true poses, the ratio's median is then 1.02,
+    0.93 without)."""
 
     def __post_init__(self):
         check_config_numbers(self, skip=("use_palm_lines",))
