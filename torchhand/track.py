@@ -289,21 +289,11 @@ class PipelineConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
                                  f"{v!r}")
-        if not isinstance(self.adapt_finger_thickness, bool):
-            raise ValueError(f"PipelineConfig.adapt_finger_thickness: expected true or false, "
-                             f"got {self.adapt_finger_thickness!r}")
-        if not isinstance(self.track_carry, bool):
-            raise ValueError(f"PipelineConfig.track_carry: expected true or false, got "
-                             f"{self.track_carry!r}")
-        if not isinstance(self.track_keep_mirror, bool):
-            raise ValueError(f"PipelineConfig.track_keep_mirror: expected true or false, got "
-                             f"{self.track_keep_mirror!r}")
-        if not isinstance(self.track_keep_predictions, bool):
-            raise ValueError(f"PipelineConfig.track_keep_predictions: expected true or false, "
-                             f"got {self.track_keep_predictions!r}")
-        if not isinstance(self.track_refine_prior, bool):
-            raise ValueError(f"PipelineConfig.track_refine_prior: expected true or false, got "
-                             f"{self.track_refine_prior!r}")
+        for name in ("adapt_finger_thickness", "track_carry", "track_keep_mirror",
+                     "track_keep_predictions", "track_refine_prior"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PipelineConfig.{name}: expected true or false, got "
+                                 f"{getattr(self, name)!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"PipelineConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")

@@ -189,8 +189,8 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
 
     def linearise(x: Tensor, idx: Tensor | None) -> _Linearisation:
         """The outline at states ``x`` (R, n) of rows ``idx`` (R,) (None: all BH, in order)."""
-        p, J, vis = outline.points_and_jacobian(  # (R, K, 2), (R, K, 2, n), (R, K)
-            x, None if fs is None else fs if idx is None else fs[idx])
+        fs_x = fs if fs is None or idx is None else fs[idx]  # (R,) those rows' scales
+        p, J, vis = outline.points_and_jacobian(x, fs_x)  # (R, K, 2), (R, K, 2, n), (R, K)
         if idx is not None:  # the maps are per mask: place the rows among all B·H
             p_all = p.new_zeros(BH, K, 2)
             p_all[idx] = p
