@@ -17,7 +17,10 @@ default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refi
 costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by the search and
 after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and 32),
 ``track_fps_steps16_B1``, ``track_fps_steps16_B256`` (16 gradient steps on the tracked
-frames instead of 24: what the 8 more cost), ``rows``. ``--variants`` measures only some.
+frames instead of 24: what the 8 more cost), ``track_fps_no_halving_B1``,
+``track_fps_no_halving_B256`` (every refined candidate takes every step,
+``track_refine_halvings = 0``: what the successive halving saves), ``rows``. ``--variants``
+measures only some.
 ``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with
 the coarse stage's threads and gained nothing).
 """
@@ -68,7 +71,7 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
             "stage_seconds": stages[i]}
 
 
-VARIANTS = ("default", "steps16", "kept8", "no_turns", "no_refine", "compiled")
+VARIANTS = ("default", "no_halving", "steps16", "kept8", "no_turns", "no_refine", "compiled")
 
 
 def main(argv=None) -> int:
@@ -97,7 +100,9 @@ def main(argv=None) -> int:
     # and keeping 8 candidates, in the search and after the refinement: what 16 and 32 cost
     kept8 = dataclasses.replace(cfg, kept_candidates=8,
                                 coarse=dataclasses.replace(cfg.coarse, keep=8))
-    variants = {"default": cfg, "steps16": dataclasses.replace(cfg, track_refine_steps=16),
+    variants = {"default": cfg,
+                "no_halving": dataclasses.replace(cfg, track_refine_halvings=0),
+                "steps16": dataclasses.replace(cfg, track_refine_steps=16),
                 "kept8": kept8, "no_turns": no_turns,
                 "no_refine": dataclasses.replace(no_turns, track_refine_steps=0)}
     if not a.no_compiled:
@@ -108,8 +113,9 @@ def main(argv=None) -> int:
     frames, repeats = (3, 1) if a.quick else (5, 3)
     rows, out = [], {}
     for name, c in variants.items():
-        if name == "compiled":  # compile once, outside the timed calls
-            measure(model, 256, 1, 1, c)
+        # untimed first: the process's first calls pay for lazy set-up (B = 1 ran up to 2×
+        # slower as the first variant than after it)
+        measure(model, 256 if name == "compiled" else 1, 1, 1, c)  # (compiles, once)
         for B in (1, 256):
             r = measure(model, B, frames, repeats, c)
             r["variant"] = name

@@ -168,6 +168,16 @@ class PipelineConfig:
     the hand-written backward of :mod:`torchhand.render.analytic`; for 2,048 hands at 1 thread
     (one run, two others beside it) a step took 808 ms through autograd, 426 ms with it, and
     271 ms with ``coarse.compiled``."""
+    track_refine_halvings: int = 2
+    """tracked frames: the refinement's successive halvings (0: none): at equal shares of the
+    ``track_refine_steps`` the worse half of each sequence's candidates still stepping (by the
+    lowest energy each has reached) stop and keep their best iterate, so the later steps go to
+    the candidates likeliest to be kept (``CoarseMatcher.refine``'s ``halvings``). Two: of 48
+    candidates, 48 take the first 8 steps, 24 the next 8, 12 the last 8 (0.58 of the steps).
+    Silhouette experiment, 100 seeds per user, against none (bb46e49): candidate recall
+    0.965 / 0.961 -> 0.958 / 0.963, joint RMSE 5.27 / 5.04 -> 5.79 / 4.86°, median r13 error
+    1.46 / 1.20 -> 1.46 / 1.07 px; tapered hand (50): recall 0.898 / 0.918 -> 0.898 / 0.909;
+    16 seeds per user side by side: 492 -> 345 s."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the log prior of the
@@ -273,7 +283,8 @@ class PipelineConfig:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
                              f"got {f!r}")
-        for name in ("track_palm_turns", "init_palm_turns", "contour_backtracks"):
+        for name in ("track_palm_turns", "init_palm_turns", "contour_backtracks",
+                     "track_refine_halvings"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {v!r}")
@@ -294,6 +305,10 @@ class PipelineConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PipelineConfig.{name}: expected true or false, got "
                                  f"{getattr(self, name)!r}")
+        if self.track_refine_halvings and not self.coarse.refine_best_iterate:
+            raise ValueError("PipelineConfig.track_refine_halvings needs "
+                             "coarse.refine_best_iterate: a candidate that stops keeps its "
+                             "best iterate")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"PipelineConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")
@@ -542,7 +557,8 @@ class SilhouetteTracker:
                              res.energy, res.evaluated)
         return self.matcher.refine(start, target, log_prior_fn=lp,
                                    steps=self.config.track_refine_steps,
-                                   keep=self.config.kept_candidates)
+                                   keep=self.config.kept_candidates,
+                                   halvings=self.config.track_refine_halvings)
 
     def _keep_predictions(self, res: CoarseResult, hs: HypothesisSet, target) -> CoarseResult:
         """``res`` with the predictions of the live hypotheses of ``hs`` (B, H slots), pulled

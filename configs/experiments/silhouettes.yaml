@@ -280,6 +280,10 @@ pipeline:
   # steps: candidate recall 0.46 -> 0.73 at 1.9x the time (coarse.compiled: ~1.5x cheaper);
   # 24 instead of 16, with 32 kept: 0.953 -> 0.970 at 1.15x the time (16 seeds per user).
   track_refine_steps: 24
+  # successive halvings of those steps: at each third the worse half (by the lowest energy
+  # reached) of the candidates still stepping stop at their best iterate (0: none). 0.58 of
+  # the steps; recall 0.965 / 0.961 -> 0.958 / 0.963 (100 seeds per user).
+  track_refine_halvings: 2
   # the refinement descends the posterior the search scores its draws by (the energy's
   # log-likelihood plus the search prior around the prediction) instead of the energy alone:
   # a better shape (r13 error 2.27 / 1.48 -> 1.51 / 1.51 px) but a track found wrong at the

@@ -274,8 +274,9 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     x, _ = clip
     L = model.layout
     tr, tgt, c, e = _perturbed_candidates(model, clip)
-    # as many as start; the last iterate (the prior's pull, not the iterate rule, is tested)
-    tr.config = replace(tr.config, kept_candidates=c.shape[1],
+    # as many as start, every one taking every step; the last iterate (the prior's pull, not
+    # the iterate rule, is tested)
+    tr.config = replace(tr.config, kept_candidates=c.shape[1], track_refine_halvings=0,
                         coarse=replace(tr.config.coarse, refine_best_iterate=False))
     tr.matcher.config = tr.config.coarse
     cov = torch.diag_embed(torch.full((3, model.n), math.radians(1) ** 2, dtype=F64))
@@ -415,13 +416,16 @@ def test_persistent_outline_error_widens_the_reported_covariance_not_the_estimat
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
-    """In float64 a sequence tracked with others equals it tracked alone to round-off; in
-    float32 too without the refinement (whose Adam steps, normalised by the slope, can grow
+    """In float64 a sequence tracked with others equals it tracked alone to round-off (with
+    the refinement's successive halving too: each sequence halves its own); in float32 too
+    without the refinement (whose Adam steps, normalised by the slope, can grow
     float32 round-off over frames: ~1e-2 px here)."""
     from dataclasses import replace
 
     _, masks = clip
-    for cfg, tol in ((replace(_small_config(), dtype="float64"), dict(rtol=1e-9, atol=1e-8)),
+    f64 = dict(rtol=1e-9, atol=1e-8)
+    for cfg, tol in ((replace(_small_config(), dtype="float64"), f64),
+                     (replace(_small_config(), dtype="float64", track_refine_halvings=2), f64),
                      (replace(_small_config(), track_refine_steps=0),
                       dict(rtol=1e-4, atol=1e-3))):
         tr = SilhouetteTracker(model, cfg)
@@ -451,6 +455,12 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     for bad in (0.5, math.nan, True):
         with pytest.raises(ValueError, match="PipelineConfig.contour_cov_factor"):
             PipelineConfig(contour_cov_factor=bad)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="PipelineConfig.track_refine_halvings"):
+            PipelineConfig(track_refine_halvings=bad)
+    with pytest.raises(ValueError, match="track_refine_halvings needs coarse.refine_best"):
+        PipelineConfig(track_refine_halvings=2,
+                       coarse=CoarseConfig(refine_best_iterate=False))
 
 
 def test_first_frame_palm_turns_only_lower_its_best_energy(model, clip):
@@ -875,3 +885,71 @@ def test_re_detection_waits_redetect_every_frames(model, clip):
     counts = {k: SilhouetteTracker(model, replace(cfg, redetect_every=k)).track(
         torch.from_numpy(masks)).seconds["redetected"] for k in (1, 2)}
     assert counts == {1: 3 * 3, 2: 3 * 2}  # 3 sequences, tracked frames 2..4
+
+
+def test_successive_halving_is_each_candidate_stepped_alone(model, clip, monkeypatch):
+    """``refine(halvings=)``: at each cut the worse half of a sequence's still-stepping
+    candidates (by the lowest energy each has reached) stop and end at their best iterate.
+    Adam is elementwise and each candidate's energy its own, so a candidate's path is the one
+    it takes refined alone; the reference re-derives the halving from those paths (k-step
+    last-iterate runs of each candidate by itself, as in the test above) and must give the
+    batched result's energies and states. Projection into the constraints left out."""
+    from dataclasses import replace
+
+    import torchhand.coarse.search as search
+
+    monkeypatch.setattr(search, "project_to_constraints", lambda model, x: x)
+    x, masks = clip
+    L = model.layout
+    cfg = CoarseConfig(distinct_deg=0.0)
+    last = CoarseMatcher(model, replace(cfg, refine_best_iterate=False))
+    halving = CoarseMatcher(model, cfg)
+    tgt = last.target(torch.from_numpy(masks[:, 2]), F64)
+    B, N, S = 3, 5, 9  # cuts before steps 3 and 6: 5 -> 3 -> 2 candidates step on
+    c = x[:, 2, None].repeat(1, N, 1)
+    c[..., L.theta] += math.radians(8) * torch.randn(c[..., L.theta].shape, dtype=F64,
+                                                     generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        e0 = last.energy(c, tgt)
+    res0 = search.CoarseResult(c, -e0 / cfg.temperature, e0, torch.full((B,), N))
+    sizes = []  # candidates per energy call
+    energy = halving.energy
+    halving.energy = lambda v, t: sizes.append(v.shape[1]) or energy(v, t)
+    got = halving.refine(res0, tgt, steps=S, halvings=2)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="refine: halvings: expected an int >= 0"):
+            halving.refine(res0, tgt, steps=S, halvings=bad)
+    with pytest.raises(ValueError, match="halvings need CoarseConfig.refine_best_iterate"):
+        last.refine(res0, tgt, steps=S, halvings=1)
+    assert sizes[:S] == [5, 5, 5, 3, 3, 3, 2, 2, 2]  # the steps, then the survivors' last
+    # each candidate alone: its path's iterates (k-step runs end at the k-th; where that is
+    # worse than the start the run returns the start, which is then not the best anyway)
+    its = torch.empty(B, N, S + 1, model.n, dtype=F64)
+    es = torch.empty(B, N, S + 1, dtype=F64)
+    for b in range(B):
+        one = search.subset_target(tgt, torch.tensor([b]))
+        for k in range(N):
+            r = search.CoarseResult(c[b:b + 1, k:k + 1], res0.log_score[b:b + 1, k:k + 1],
+                                    e0[b:b + 1, k:k + 1], torch.ones(1, dtype=torch.long))
+            for s in range(S + 1):
+                step = r if s == 0 else last.refine(r, one, steps=s)
+                its[b, k, s], es[b, k, s] = step.x[0, 0], step.energy[0, 0]
+    # the halving re-derived: who steps to where, and each one's best iterate
+    reach = torch.full((B, N), S, dtype=torch.long)  # the last iterate each one evaluates
+    for b in range(B):
+        alive = list(range(N))
+        for cut in (3, 6):
+            best = {k: float(es[b, k, :cut].min()) for k in alive}
+            alive = sorted(alive, key=lambda k: (best[k], k))[: (len(alive) + 1) // 2]
+            for k in range(N):
+                if k not in alive and reach[b, k] == S:
+                    reach[b, k] = cut - 1
+    span = torch.arange(S + 1) <= reach[..., None]  # (B, N, S + 1)
+    arg = torch.where(span, es, math.inf).argmin(-1)
+    want_e = es.gather(2, arg[..., None])[..., 0]
+    want_x = its.gather(2, arg[..., None, None].expand(-1, -1, 1, model.n))[:, :, 0]
+    order = want_e.argsort(dim=1, stable=True)
+    torch.testing.assert_close(got.energy, want_e.gather(1, order), rtol=0, atol=1e-10)
+    torch.testing.assert_close(got.x, want_x.gather(1, order[..., None].expand(-1, -1, model.n)),
+                               rtol=0, atol=1e-8)
+    assert bool((reach < S).any()) and bool((arg < reach).any())  # cuts and best iterates bite

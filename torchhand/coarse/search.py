@@ -258,7 +258,8 @@ class CoarseMatcher:
         return CoarseResult(kept_x, kept_s, kept_e, evaluated)
 
     def refine(self, res: CoarseResult, target: Target, log_prior_fn=None,
-               steps: int | None = None, keep: int | None = None) -> CoarseResult:
+               steps: int | None = None, keep: int | None = None, halvings: int = 0
+               ) -> CoarseResult:
         """A few gradient steps of the energy on the kept candidates' pose (t, q, θ), in
         units where one step moves about ``refine_lr_*``; each candidate keeps its refinement
         where that raised its score, and they are re-sorted. With ``distinct_deg`` the K best
@@ -273,6 +274,10 @@ class CoarseMatcher:
             keep: candidates returned, the best (None: as many as ``res`` has). With
                 ``distinct_deg`` they come from the refined and their starts, so up to twice
                 as many as ``res`` has; otherwise up to as many.
+            halvings: successive halving, this many times at equal shares of the steps: the
+                worse half of each sequence's candidates still stepping (by the lowest
+                objective each has reached) stop there and keep their best iterate (needs
+                ``refine_best_iterate``). 0: every candidate takes every step.
 
         Returns:
             (B, keep) candidates, best first (fewer where the pool has fewer).
@@ -287,6 +292,11 @@ class CoarseMatcher:
             return res.take(distinct_top(res.x, res.log_score, K,
                                          math.radians(c.distinct_deg),
                                          self._joints.to(res.x.device)))
+        if isinstance(halvings, bool) or not isinstance(halvings, int) or halvings < 0:
+            raise ValueError(f"refine: halvings: expected an int >= 0, got {halvings!r}")
+        if halvings and not c.refine_best_iterate:
+            raise ValueError("refine: halvings need CoarseConfig.refine_best_iterate (a "
+                             "candidate that stops keeps its best iterate)")
         idx = pose_index(self.model).to(res.x.device)
         unit = torch.empty(idx.numel(), dtype=res.x.dtype, device=res.x.device)
         unit[:2], unit[2:6] = c.refine_lr_px, c.refine_lr_quat
@@ -312,20 +322,40 @@ class CoarseMatcher:
         # to a step: each candidate ends at the best iterate it visited
         best_obj = torch.full(valid.shape, math.inf, dtype=x0.dtype, device=x0.device)
         best_u = torch.zeros_like(u, requires_grad=False)
-        for _ in range(steps):
+        # successive halving: at these steps the worse half of the stepping candidates stop
+        # (each keeps its best iterate), so the later steps go to those likelier to be kept
+        cuts = {round(steps * (r + 1) / (halvings + 1)) for r in range(halvings)} - {0}
+        B, N = valid.shape
+        act = torch.arange(N, device=x0.device).expand(B, N)  # (B, A) those still stepping
+
+        def rows(v: Tensor) -> Tensor:  # v (B, N, ...) -> the stepping ones' (B, A, ...)
+            return v.gather(1, act.view(B, -1, *([1] * (v.dim() - 2))).expand(
+                -1, -1, *v.shape[2:]))
+
+        def keep_better(obj: Tensor) -> None:  # obj (B, A): the stepping ones' best so far
+            nonlocal best_obj, best_u
+            better = obj < rows(best_obj)
+            best_obj = best_obj.scatter(1, act, torch.where(better, obj, rows(best_obj)))
+            best_u = best_u.scatter(1, act[..., None].expand(-1, -1, u.shape[-1]),
+                                    torch.where(better[..., None], rows(u), rows(best_u)))
+
+        for i in range(steps):
+            if i in cuts:
+                with torch.no_grad():
+                    bo = torch.where(rows(valid), rows(best_obj), math.inf)
+                    act = act.gather(1, bo.argsort(dim=1, stable=True)[
+                        :, : (act.shape[1] + 1) // 2])
             opt.zero_grad()
-            obj = objective(states(u))
+            obj = objective(rows(states(u)))
             if c.refine_best_iterate:
                 with torch.no_grad():
-                    better = obj < best_obj
-                    best_obj = torch.where(better, obj, best_obj)
-                    best_u = torch.where(better[..., None], u, best_u)
-            torch.where(valid, obj, 0.0).sum().backward()
+                    keep_better(obj)
+            torch.where(rows(valid), obj, 0.0).sum().backward()
             opt.step()
         with torch.no_grad():
-            if c.refine_best_iterate:
-                better = objective(states(u)) < best_obj
-                u = torch.where(better[..., None], u, best_u)
+            if c.refine_best_iterate:  # the last iterate, then each at its best
+                keep_better(objective(rows(states(u))))
+                u = best_u
             x = project_to_constraints(self.model, states(u))
             e = self.energy(x, target)
             lp = log_prior_fn(x) if log_prior_fn is not None else 0.0
