@@ -206,6 +206,7 @@ def main(argv=None) -> dict:
         from torchhand.track import PipelineConfig
 
         frames, reps = (3, 1) if a.quick else (5, 3)
+        measure_track(model, 1, 1, 1, PipelineConfig())  # untimed: the first call's set-up
         for B in (1, 256):
             t = measure_track(model, B, frames, reps, PipelineConfig())
             rows[f"track_B{B}"] = t
