@@ -295,12 +295,11 @@ def test_refinement_with_the_search_prior_descends_the_posterior(model, clip):
     assert float(off(with_prior.x)) < 0.5 * float(off(alone.x))
 
 
-def test_refinement_ends_at_the_best_iterate(model, clip, monkeypatch):
-    """With ``refine_best_iterate`` each candidate ends where its energy was lowest along
-    Adam's path: at the best of the k-step last-iterate refinements (k = 0..S; Adam is
-    deterministic, so a k-step run ends at the path's k-th iterate), and no higher than the
-    S-step last iterate. The final projection into the constraints is left out (identity), so
-    that a k-step run's result is the iterate itself."""
+def _refinement_starts(model, clip, monkeypatch, N: int, seed: int):
+    """Matchers ending at the last and at the best iterate (no distinct rule), the target of
+    the clip's frame 2, and N starts per sequence about 8° off its truth on every joint, as a
+    CoarseResult; the final projection into the constraints is left out (identity), so that
+    a k-step run's result is its k-th iterate."""
     from dataclasses import replace
 
     import torchhand.coarse.search as search
@@ -312,12 +311,23 @@ def test_refinement_ends_at_the_best_iterate(model, clip, monkeypatch):
     last = CoarseMatcher(model, replace(cfg, refine_best_iterate=False))
     best = CoarseMatcher(model, cfg)
     tgt = last.target(torch.from_numpy(masks[:, 2]), F64)
-    c = x[:, 2, None].repeat(1, 2, 1)  # (3, 2, n)
-    c[..., L.theta] += math.radians(8) * torch.randn(c[..., L.theta].shape, dtype=F64,
-                                                     generator=torch.Generator().manual_seed(2))
+    c = x[:, 2, None].repeat(1, N, 1)  # (3, N, n)
+    c[..., L.theta] += math.radians(8) * torch.randn(
+        c[..., L.theta].shape, dtype=F64, generator=torch.Generator().manual_seed(seed))
     with torch.no_grad():
         e0 = last.energy(c, tgt)
-    res0 = search.CoarseResult(c, -e0 / cfg.temperature, e0, torch.full((3,), 2))
+    return last, best, tgt, search.CoarseResult(c, -e0 / cfg.temperature, e0,
+                                                torch.full((3,), N))
+
+
+def test_refinement_ends_at_the_best_iterate(model, clip, monkeypatch):
+    """With ``refine_best_iterate`` each candidate ends where its energy was lowest along
+    Adam's path: at the best of the k-step last-iterate refinements (k = 0..S; Adam is
+    deterministic, so a k-step run ends at the path's k-th iterate), and no higher than the
+    S-step last iterate. The final projection into the constraints is left out (identity), so
+    that a k-step run's result is the iterate itself."""
+    last, best, tgt, res0 = _refinement_starts(model, clip, monkeypatch, 2, seed=2)
+    e0 = res0.energy
     S = 24  # the tracked frames' steps
     # the energies along both candidates' paths, (3, S + 1, 2); a k-step run re-sorts its two
     # and falls back to a start where its k-th iterate is worse (such an iterate is never
@@ -894,24 +904,11 @@ def test_successive_halving_is_each_candidate_stepped_alone(model, clip, monkeyp
     it takes refined alone; the reference re-derives the halving from those paths (k-step
     last-iterate runs of each candidate by itself, as in the test above) and must give the
     batched result's energies and states. Projection into the constraints left out."""
-    from dataclasses import replace
-
     import torchhand.coarse.search as search
 
-    monkeypatch.setattr(search, "project_to_constraints", lambda model, x: x)
-    x, masks = clip
-    L = model.layout
-    cfg = CoarseConfig(distinct_deg=0.0)
-    last = CoarseMatcher(model, replace(cfg, refine_best_iterate=False))
-    halving = CoarseMatcher(model, cfg)
-    tgt = last.target(torch.from_numpy(masks[:, 2]), F64)
     B, N, S = 3, 5, 9  # cuts before steps 3 and 6: 5 -> 3 -> 2 candidates step on
-    c = x[:, 2, None].repeat(1, N, 1)
-    c[..., L.theta] += math.radians(8) * torch.randn(c[..., L.theta].shape, dtype=F64,
-                                                     generator=torch.Generator().manual_seed(5))
-    with torch.no_grad():
-        e0 = last.energy(c, tgt)
-    res0 = search.CoarseResult(c, -e0 / cfg.temperature, e0, torch.full((B,), N))
+    last, halving, tgt, res0 = _refinement_starts(model, clip, monkeypatch, N, seed=5)
+    c, e0 = res0.x, res0.energy
     sizes = []  # candidates per energy call
     energy = halving.energy
     halving.energy = lambda v, t: sizes.append(v.shape[1]) or energy(v, t)
