@@ -176,8 +176,9 @@ class PipelineConfig:
     candidates, 48 take the first 8 steps, 24 the next 8, 12 the last 8 (0.58 of the steps).
     Silhouette experiment, 100 seeds per user, against none (bb46e49): candidate recall
     0.965 / 0.961 -> 0.958 / 0.963, joint RMSE 5.27 / 5.04 -> 5.79 / 4.86°, median r13 error
-    1.46 / 1.20 -> 1.46 / 1.07 px; tapered hand (50): recall 0.898 / 0.918 -> 0.898 / 0.909;
-    16 seeds per user side by side: 492 -> 345 s."""
+    1.46 / 1.20 -> 1.46 / 1.07 px; tapered hand (50): recall 0.898 / 0.918 -> 0.898 / 0.909.
+    ``scripts/bench_track.py``, B = 256: 1.22-1.60× the frames per second (four runs, median
+    1.42×); three halvings took the larger user's recall to 0.940 (16 seeds per user)."""
     track_refine_prior: bool = False
     """the tracked frames' refinement descends the posterior the prior-ordered search scores
     its draws by (the energy's log-likelihood plus the log prior of the

@@ -334,8 +334,9 @@ class CoarseMatcher:
 
         def keep_better(obj: Tensor) -> None:  # obj (B, A): the stepping ones' best so far
             nonlocal best_obj, best_u
-            better = obj < rows(best_obj)
-            best_obj = best_obj.scatter(1, act, torch.where(better, obj, rows(best_obj)))
+            was = rows(best_obj)
+            better = obj < was
+            best_obj = best_obj.scatter(1, act, torch.where(better, obj, was))
             best_u = best_u.scatter(1, act[..., None].expand(-1, -1, u.shape[-1]),
                                     torch.where(better[..., None], rows(u), rows(best_u)))
 
