@@ -176,7 +176,8 @@ class PipelineConfig:
     candidates, 48 take the first 8 steps, 24 the next 8, 12 the last 8 (0.58 of the steps).
     Silhouette experiment, 100 seeds per user, against none (bb46e49): candidate recall
     0.965 / 0.961 -> 0.958 / 0.963, joint RMSE 5.27 / 5.04 -> 5.79 / 4.86°, median r13 error
-    1.46 / 1.20 -> 1.46 / 1.07 px; tapered hand (50): recall 0.898 / 0.918 -> 0.898 / 0.909.
+    1.46 / 1.20 -> 1.46 / 1.07 px; on another 50 per user (``seed`` 7) recall 0.960 / 0.950
+    -> 0.946 / 0.950; tapered hand (50): recall 0.898 / 0.918 -> 0.898 / 0.909.
     ``scripts/bench_track.py``, B = 256: 1.22-1.60× the frames per second (four runs, median
     1.42×); three halvings took the larger user's recall to 0.940 (16 seeds per user)."""
     track_refine_prior: bool = False
