@@ -274,10 +274,12 @@ class CoarseMatcher:
             keep: candidates returned, the best (None: as many as ``res`` has). With
                 ``distinct_deg`` they come from the refined and their starts, so up to twice
                 as many as ``res`` has; otherwise up to as many.
-            halvings: successive halving, this many times at equal shares of the steps: the
-                worse half of each sequence's candidates still stepping (by the lowest
-                objective each has reached) stop there and keep their best iterate (needs
-                ``refine_best_iterate``). 0: every candidate takes every step.
+            halvings: successive halving, this many times at equal shares of the steps
+                (at most once per step: cuts that round to the same step, or to the first,
+                are one or none): the worse half of each sequence's candidates still
+                stepping (by the lowest objective each has reached) stop there and keep
+                their best iterate (needs ``refine_best_iterate``). 0: every candidate takes
+                every step.
 
         Returns:
             (B, keep) candidates, best first (fewer where the pool has fewer).

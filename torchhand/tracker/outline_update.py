@@ -172,7 +172,7 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
 
 
 def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations, backtracks,
-             retract, cov_factor, finger_scale=None) -> tuple[OutlineUpdate, _Linearisation]:
+             retract, cov_factor, finger_scale) -> tuple[OutlineUpdate, _Linearisation]:
     """The iterations of :func:`outline_update` from ``x0`` (B, H, n); also, where checked, the
     outline at the means they end at (its Jacobian: at the last linearisation)."""
     B, H, n = prior_mean.shape
