@@ -121,6 +121,22 @@ class PipelineConfig:
     0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86. (Those are of the untruncated σ; the experiment's
     own r13 figure, 100 seeds per user: 0.52 / 0.55 -> 0.97 / 0.97, tapered 0.54 / 0.59 ->
     0.93 / 0.94.)"""
+    finger_thickness_std: float = 0.0
+    """the fingers' thickness as a multiple of the model file's: the std of how far a hand's
+    may be from it, for the reported uncertainty alone (0: none). Under weak perspective a
+    silhouette shows image scale × size, and the fingers' known thickness is what fixes the
+    absolute size; a hand whose fingers are thinner or thicker than the file's comes out
+    smaller or larger. The reported covariance follows that error through the outline
+    update's gains as one more repeating error (:mod:`torchhand.filter.consider`, with the
+    outline samples' derivative with respect to the thickness); the estimate is the same
+    either way, bit for bit. Off by default, since measured it does not make the σ honest
+    where it would matter: on fingers drawn 0.7× / 1.35× the model's (tapered hand, 20 seeds
+    per user) r13 within ±2σ stays 0.05 / 0.05 and 0.45 / 0.10 at 0.1, as on the model's own
+    masks (1.00 / 1.00) and the tapered 1× hand (1.00 / 0.95). On those two the estimate's
+    sensitivity to the thickness is -31 to -35 px of r13 per unit, what the thin hand's error
+    shows (+10.7 / +9.4 px at -0.3); but on a hand whose thickness is off, the length ranges'
+    truncation holds the shape and shrinks both its covariance and that sensitivity (-20 / -6
+    px per unit at 0.7×), and the reported, truncated σ grows by 2-10 % only."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
@@ -277,10 +293,11 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
-        v = self.persistent_outline_px
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
-            raise ValueError(f"PipelineConfig.persistent_outline_px: expected a finite number "
-                             f">= 0, got {v!r}")
+        for name in ("persistent_outline_px", "finger_thickness_std"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
+                                 f"{v!r}")
         f = self.contour_cov_factor
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 1 <= f < math.inf:
             raise ValueError(f"PipelineConfig.contour_cov_factor: expected a finite number >= 1, "
@@ -321,7 +338,8 @@ class SilhouetteTrack:
     """Per-frame results of B sequences."""
 
     mean: Tensor  # (B, T, n) the most probable hypothesis (truncated: report_truncated)
-    std: Tensor  # (B, T, n) with the repeating outline errors' part (persistent_outline_px)
+    std: Tensor  # (B, T, n) with the repeating errors' part (persistent_outline_px,
+    # finger_thickness_std)
     n_live: Tensor  # (B, T) hypotheses alive
     spawned: Tensor  # (B, T) branches spawned
     rejected: Tensor  # (B, T) hypotheses rejected by a constraint
@@ -332,10 +350,15 @@ class SilhouetteTrack:
     seconds: dict = field(default_factory=dict)  # time per stage, and counts of events
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
     filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
-    # as fresh evidence (as ``std`` where persistent_outline_px is 0)
+    # as fresh evidence and the file's finger thickness as known (as ``std`` where
+    # persistent_outline_px and finger_thickness_std are 0)
     finger_scale: Tensor | None = None  # (B, T) the fingers' thickness over the model's as
     # measured up to each frame, which the next frame uses (adapt_finger_thickness; 1 where it
     # is off, or until a finger is seen whole)
+    finger_width_ratio: Tensor | None = None  # (B, T) the fingers' widths in the image over
+    # the model's at the tracked scale, the median over the last 64 frames of the fingers
+    # seen whole (NaN until one is), whether or not adapt_finger_thickness uses it: far from
+    # 1, the hand's fingers are not as thick as the model file's, and its size is off
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -624,12 +647,25 @@ class SilhouetteTracker:
         moved[..., idx] = x[..., idx] + (predicted - ref)[:, None, idx]
         return project_to_constraints(self.model, moved)
 
+    @property
+    def _follows_repeating_errors(self) -> bool:
+        cfg = self.config
+        return cfg.persistent_outline_px > 0 or cfg.finger_thickness_std > 0
+
     def _with_bias_gain(self, hs: HypothesisSet | None) -> HypothesisSet | None:
-        """``hs`` following its outline samples' repeating errors from here on (a zero
-        ``bias_gain``, (B, H, n, K)) where ``persistent_outline_px`` asks and it does not yet."""
-        if hs is None or self.config.persistent_outline_px <= 0 or hs.bias_gain is not None:
+        """``hs`` following its repeating errors from here on (a zero ``bias_gain``,
+        (B, H, n, K + 1): the K outline samples' own, then the fingers' thickness) where
+        ``persistent_outline_px`` or ``finger_thickness_std`` asks and it does not yet."""
+        if hs is None or not self._follows_repeating_errors or hs.bias_gain is not None:
             return hs
-        return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K,)))
+        return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K + 1,)))
+
+    def _repeating_variances(self, like: Tensor) -> Tensor:
+        """(K + 1,) the variances of the errors ``bias_gain``'s columns follow."""
+        cfg = self.config
+        var = like.new_full((self.outline.K + 1,), float(cfg.persistent_outline_px) ** 2)
+        var[-1] = float(cfg.finger_thickness_std) ** 2
+        return var
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None, secs: dict | None = None,
@@ -657,10 +693,13 @@ class SilhouetteTracker:
         lw = torch.where(hs.active, hs.log_weight + ll, -math.inf)
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
         M = hs.bias_gain
-        if M is not None:  # the samples' repeating errors are the update's rows, in order
+        if M is not None:  # the samples' repeating errors are the update's rows, in order;
+            # then the thickness, which moves each sample by its Hf
             K = self.outline.K
             Hm = torch.where(info.observed[..., None], up.Hm, 0.0)
-            M = update_bias_gain(M.reshape(B * H, n, K), info.gain, Hm).reshape(B, H, n, K)
+            Hf = torch.where(info.observed, up.Hf, 0.0)[..., None]
+            M = update_bias_gain(M.reshape(B * H, n, K + 1), info.gain, Hm, Hf).reshape(
+                B, H, n, K + 1)
         return hs.replace(mean=up.mean.reshape(B, H, n), cov=up.cov.reshape(B, H, n, n),
                           log_weight=lw, bias_gain=M)
 
@@ -709,7 +748,7 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov", "own", "fscale")}
+                               "fingers", "cov", "own", "fscale", "wratio")}
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
@@ -783,9 +822,10 @@ class SilhouetteTracker:
                 sd = SignedDistance(mask_t, dtype, margin=margin, workspace=self._sd_workspace)
                 self._sd_workspace = sd.workspace  # kept: its memory is touched already
                 hs = self._contour_update(hs, sd, start, secs, fscale)
+            ratios = ratios[-(_WIDTH_WINDOW - 1):] + [sobs.width_ratio]
+            widths = torch.cat(ratios, 1)  # (B, F · frames) NaN where a finger was not whole
             if cfg.adapt_finger_thickness:  # for the next frame: this one's fit used the last
-                ratios = ratios[-(_WIDTH_WINDOW - 1):] + [sobs.width_ratio]
-                fscale = finger_scale(torch.cat(ratios, 1))
+                fscale = finger_scale(widths)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
@@ -795,10 +835,12 @@ class SilhouetteTracker:
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
             out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             out["fscale"].append(torch.ones(B, dtype=dtype) if fscale is None else fscale)
-            if hs.bias_gain is not None and cfg.persistent_outline_px > 0:
+            out["wratio"].append(torch.nanmedian(widths, dim=1).values.to(dtype))
+            if hs.bias_gain is not None and self._follows_repeating_errors:
                 # the estimate as before; its covariance with the repeating errors' part
+                M_b = hs.bias_gain[ar, bi]
                 c_b = self.filter.ekf.reported(hs.mean[ar, bi], persistent_cov(
-                    hs.cov[ar, bi], hs.bias_gain[ar, bi], cfg.persistent_outline_px ** 2))[1]
+                    hs.cov[ar, bi], M_b, self._repeating_variances(M_b)))[1]
             carried = (res.x, hs.mean[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
@@ -816,5 +858,6 @@ class SilhouetteTracker:
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
-                               st("cov") if keep_cov else None, st("own"), st("fscale"))
+                               st("cov") if keep_cov else None, st("own"), st("fscale"),
+                               st("wratio"))
 

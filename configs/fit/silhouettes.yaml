@@ -239,6 +239,12 @@ silhouettes:
   # shape's sigma stops shrinking as if such errors averaged out (0: the filter's own). The
   # estimate is the same either way.
   persistent_outline_px: 1.5
+  # the std of how far the hand's finger thickness may be from the model file's (as a
+  # multiple of it), for the reported sigma alone: the known thickness is what fixes the
+  # hand's absolute size under weak perspective, so a wrong one scales the whole shape. The
+  # reported covariance follows that error through the outline update's gains (0: the file's
+  # thickness taken as exact). The estimate is the same either way.
+  finger_thickness_std: 0.0
   # px: outline samples farther than this from the boundary are not used (a part the mask does
   # not show: occluded, or another model's hand).
   contour_saturation: 15.0

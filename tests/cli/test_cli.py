@@ -217,6 +217,36 @@ def test_a_resumed_fit_removes_a_killed_writers_temporaries(tmp_path, keypoint_s
     assert not any(p.exists() for p in stale) and not list(out.glob(".*tmp"))
 
 
+def test_thin_fingers_are_warned_of_in_the_summary_and_on_stderr(tmp_path, keypoint_set,
+                                                                  monkeypatch, capsys):
+    """``check_result``: a silhouette fit whose last finger width ratio is below
+    ``THIN_FINGERS_BELOW`` gets a warning naming the ratio and the remedies; not a ratio at
+    or above it, one not yet measured (NaN) or a keypoint fit's (none). ``fit_dataset`` puts
+    a sequence's warnings in its summary entry and on stderr."""
+    from torchhand.fitting import dataset
+    from torchhand.io.config import FitConfig
+
+    lo = dataset.THIN_FINGERS_BELOW
+    (warn,) = dataset.check_result({"finger_width_ratio": np.array([np.nan, 1.0, 0.8])})
+    assert "0.80" in warn and "1.25x" in warn and "adapt_finger_thickness" in warn
+    for ok in ([np.nan, 0.5, lo], [1.4], [0.5, np.nan], []):
+        assert dataset.check_result({"finger_width_ratio": np.array(ok)}) == []
+    assert dataset.check_result({"mean": np.zeros((3, 2))}) == []
+    # the wiring: the first sequence written (name order) reads thin
+    calls = []
+    real = dataset.check_result
+    monkeypatch.setattr(dataset, "check_result", lambda a: calls.append(1) or real(
+        {"finger_width_ratio": np.array([0.7 if len(calls) == 1 else 1.0])}))
+    s = dataset.fit_dataset([keypoint_set], tmp_path / "res", FitConfig(model="five_finger"),
+                            quiet=False)
+    assert len(calls) == 5
+    warned = {k for k, v in s["sequences"].items() if "warnings" in v}
+    assert warned == {"seq_00000"}
+    assert "0.70" in s["sequences"]["seq_00000"]["warnings"][0]
+    err = capsys.readouterr().err
+    assert err.count("warning: ") == 1 and "warning: seq_00000: finger_width_ratio 0.70" in err
+
+
 def test_ctrl_c_exits_130_and_keeps_finished(tmp_path, keypoint_set):
     out = tmp_path / "int"
     p = subprocess.Popen(_fit_cmd(keypoint_set, out), stdout=subprocess.DEVNULL,

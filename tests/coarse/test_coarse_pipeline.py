@@ -396,19 +396,24 @@ def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
     assert (gap > -1e-9).all() and (gap.amax(-1) > 1e-6).all()
 
 
-def test_persistent_outline_error_widens_the_reported_covariance_not_the_estimate(model, clip):
-    """``persistent_outline_px``: every frame's estimate is the same, its covariance the
-    filter's plus the repeating outline errors' part (positive semi-definite, and larger on
-    every shape entry from the first frame on); batched equals one at a time."""
+@pytest.mark.parametrize("field, value", [("persistent_outline_px", 1.0),
+                                          ("finger_thickness_std", 0.1)])
+def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, clip, field,
+                                                                         value):
+    """``persistent_outline_px`` (each outline sample's repeating error) and
+    ``finger_thickness_std`` (the file's finger thickness as an assumed value): every frame's
+    estimate is the same, its covariance the filter's plus their part (positive
+    semi-definite, and larger on every shape entry from the first frame on); batched equals
+    one at a time."""
     from dataclasses import replace
 
     _, masks = clip
     base = replace(_small_config(), dtype="float64")
     base = replace(base, tracker=replace(base.tracker, report_truncated=False),
-                   persistent_outline_px=0.0)
+                   persistent_outline_px=0.0, finger_thickness_std=0.0)
     m = torch.from_numpy(masks[:, :3])
     own = SilhouetteTracker(model, base).track(m, keep_cov=True)
-    wide = SilhouetteTracker(model, replace(base, persistent_outline_px=1.0))
+    wide = SilhouetteTracker(model, replace(base, **{field: value}))
     out = wide.track(m, keep_cov=True)
     torch.testing.assert_close(out.mean, own.mean, rtol=0, atol=0)
     torch.testing.assert_close(out.filter_std, own.std, rtol=0, atol=0)
@@ -421,8 +426,8 @@ def test_persistent_outline_error_widens_the_reported_covariance_not_the_estimat
     one = wide.track(m[1:2], keep_cov=True)
     torch.testing.assert_close(one.cov[0], out.cov[1], rtol=1e-9, atol=1e-9)
     for bad in (-0.5, math.inf, True):
-        with pytest.raises(ValueError, match="PipelineConfig.persistent_outline_px"):
-            PipelineConfig(persistent_outline_px=bad)
+        with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
+            PipelineConfig(**{field: bad})
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):

@@ -104,6 +104,47 @@ def test_the_outline_with_a_finger_scale_is_the_thicker_models():
         assert torch.equal(vis[i:i + 1], vw)
 
 
+@pytest.mark.parametrize("factor", [0.6, 1.0, 1.5])
+def test_the_outlines_thickness_derivative_is_the_thicker_models_difference(factor):
+    """``dp_df``: the samples' derivative with respect to the fingers' thickness (a multiple of
+    the file's), against central differences of the models with their links' thickness
+    changed in the spec, at any finger scale; zero on the palm box."""
+    base = load_model("two_finger")
+    x = synthesize_motion(base, base.rough_shape().expand(3, -1), 2,
+                          torch.Generator().manual_seed(5), Motion(scale=0.8))[:, 1].to(F64)
+    outline = OutlineSamples(base)
+    p, J, vis, df = outline.points_and_jacobian(x, torch.full((3,), factor, dtype=F64),
+                                                thickness=True)
+    p0, J0, vis0 = outline.points_and_jacobian(x, torch.full((3,), factor, dtype=F64))
+    assert torch.equal(p, p0) and torch.equal(J, J0) and torch.equal(vis, vis0)
+    eps = 1e-5
+    hi = OutlineSamples(thicker("two_finger", factor + eps)).points_and_jacobian(x)[0]
+    lo = OutlineSamples(thicker("two_finger", factor - eps)).points_and_jacobian(x)[0]
+    torch.testing.assert_close(df, (hi - lo) / (2 * eps), rtol=1e-6, atol=1e-6)
+    n_fing = len(outline.side_capsule) + len(outline.cap_capsule)
+    assert df[:, :n_fing].norm(dim=-1).amin() > 1.0  # a finger sample moves ~ its radius
+    assert torch.equal(df[:, n_fing:], torch.zeros_like(df[:, n_fing:]))
+
+
+def test_the_outline_updates_thickness_derivative_is_its_distances(scene):
+    """``OutlineUpdate.Hf``: each sample's distance derivative with respect to the fingers'
+    thickness, ``∇d · ∂p/∂f`` at the last linearisation point (the prior mean, for one
+    unchecked iteration), for every belief of every mask."""
+    base, x, masks, factors = scene
+    L = base.layout
+    xt = x[:, 3].to(F64)
+    mean, cov = initial_belief(base, xt[:, L.pose], xt[:, L.shape], TrackerConfig())
+    sd = SignedDistance(masks[:, 3], F64, margin=18)
+    outline = OutlineSamples(base)
+    up = outline_update(outline, sd, mean[:, None], cov[:, None], std=1.5, saturation=15.0,
+                        iterations=1, backtracks=0, retract=ConstrainedEKF(base).retract,
+                        finger_scale=factors)
+    p, _, _, df = outline.points_and_jacobian(mean, factors, thickness=True)
+    _, grad, _ = sd.sample(p)
+    torch.testing.assert_close(up.Hf, (grad * df).sum(-1), rtol=1e-12, atol=1e-12)
+    assert up.Hf.abs().amax() > 0.5
+
+
 def test_the_outline_update_with_finger_scales_is_each_thicker_models_alone(scene):
     """B masks × H beliefs with a start: each mask's update equals the one of the model with
     its factor's thickness, that mask alone (the factors reach every belief of their mask)."""
@@ -154,7 +195,8 @@ def test_the_tracker_learns_each_sequences_finger_thickness(scene):
     of its drawn factor, where the model file's 1 is 30-40 % off (here 0.85 and 1.67 for 0.7
     and 1.4: this clip's widths read wide even at the true poses, and the ratio takes on the
     error of the tracked image scale, which only image scale × size pins); switched off, it
-    stays 1 and the estimates differ."""
+    stays 1 and the estimates differ, and the widths measured still tell each hand's
+    thickness (``finger_width_ratio``)."""
     base, _, masks, factors = scene
     small = PipelineConfig(init_block_draws=8, init_starts=2, track_block_draws=6,
                            track_refine_steps=4, track_palm_turns=4, kept_candidates=6,
@@ -166,6 +208,15 @@ def test_the_tracker_learns_each_sequences_finger_thickness(scene):
     assert torch.equal(out.finger_scale[:, 0] != 1, torch.tensor([True, True]))
     assert ((out.finger_scale[:, -1].double() / factors).log().abs() < math.log(1.25)).all()
     assert torch.isfinite(out.mean).all()
+    # the scale used from the next frame on is the measured width ratio, clamped
+    wr = out.finger_width_ratio
+    torch.testing.assert_close(out.finger_scale, torch.where(
+        torch.isfinite(wr), wr.clamp(0.5, 2.0), torch.ones_like(wr)), rtol=0, atol=0)
     off = SilhouetteTracker(base, replace(small, adapt_finger_thickness=False)).track(masks)
     assert (off.finger_scale == 1).all()
     assert not torch.allclose(off.mean, out.mean)
+    # measured either way; the first frame's before anything is fed back
+    torch.testing.assert_close(off.finger_width_ratio[:, 0], wr[:, 0], rtol=0, atol=0)
+    # with the file's thickness the ratio still reads each hand within 25 % (0.77 and 1.33)
+    ratio_off = off.finger_width_ratio[:, -1].double()
+    assert ((ratio_off / factors).log().abs() < math.log(1.25)).all()

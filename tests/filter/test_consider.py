@@ -44,6 +44,10 @@ def test_carry_is_i_minus_kh_for_a_kalman_update():
     Mm = M[..., :m]
     assert_close(update_bias_gain(Mm, info.gain, H), ikh @ Mm + info.gain, rtol=1e-12,
                  atol=1e-12)
+    # consider parameters: the last k - m columns, which move the rows by E
+    E = torch.randn(B, m, k - m, generator=g, dtype=F64)
+    want = ikh @ M + info.gain @ torch.cat([torch.eye(m, dtype=F64).expand(B, m, m), E], -1)
+    assert_close(update_bias_gain(M, info.gain, H, E), want, rtol=1e-12, atol=1e-12)
     # a prior that is not positive definite (an inactive slot's arithmetic) keeps M
     bad = P.clone()
     bad[1] = 0.0
@@ -52,40 +56,50 @@ def test_carry_is_i_minus_kh_for_a_kalman_update():
     assert_close(out[0], (ikh @ M)[0], rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("sigma_b", [0.0, 0.4])
-def test_consider_covariance_matches_the_filters_monte_carlo_error(sigma_b):
+@pytest.mark.parametrize("sigma_b, sigma_f", [(0.0, 0.0), (0.4, 0.0), (0.0, 0.6),
+                                              (0.4, 0.6)])
+def test_consider_covariance_matches_the_filters_monte_carlo_error(sigma_b, sigma_f):
     """A Kalman filter that takes every frame's errors as new, run on 40,000 realisations
-    whose observations share one error ``b`` ~ N(0, σ_b² I) over all frames: the error
-    covariance of its estimate is ``P + σ_b² M Mᵀ`` (diagonal within 4 %, correlations
-    within 0.02), where ``P`` alone is far too small on the constant entries."""
+    whose observations share one error ``b`` ~ N(0, σ_b² I) over all frames, and a parameter
+    it holds at an assumed value, off by ``f`` ~ N(0, σ_f²), that moves each frame's rows by
+    ``E_t f`` (``E_t`` changing from frame to frame): the error covariance of its estimate is
+    ``P + M diag(σ_b², .., σ_f²) Mᵀ`` (diagonal within 4 %, correlations within 0.02), where
+    ``P`` alone is far too small on the constant entries."""
     H, Q, R, P0 = _system()
     T, m, n = H.shape
     N = 40_000
     g = torch.Generator().manual_seed(11)
+    E = 0.5 + torch.rand(T, m, 1, generator=g, dtype=F64)
     x = torch.randn(N, n, generator=g, dtype=F64) * P0.diagonal().sqrt()  # the truth
     b = sigma_b * torch.randn(N, m, generator=g, dtype=F64)
+    f = sigma_f * torch.randn(N, 1, generator=g, dtype=F64)
     est = torch.zeros(N, n, dtype=F64)
     P = P0.expand(N, n, n).clone()
-    M = torch.zeros(N, n, m, dtype=F64)
+    M = torch.zeros(N, n, m + 1, dtype=F64)
     for t in range(T):
         if t:  # predict: F = I, the walk moves
             x = x + torch.randn(N, n, generator=g, dtype=F64) * Q.diagonal().sqrt()
             P = P + Q
         Ht = H[t].expand(N, m, n)
-        y = (Ht @ x[..., None])[..., 0] + b + torch.randn(N, m, generator=g, dtype=F64) * R.sqrt()
+        y = (Ht @ x[..., None])[..., 0] + b + f * E[t, :, 0] \
+            + torch.randn(N, m, generator=g, dtype=F64) * R.sqrt()
         est, P_new, info = _update_impl(est, P, y, (Ht @ est[..., None])[..., 0], Ht,
                                         R.expand(N, m), None)
-        M = update_bias_gain(M, info.gain, Ht)
+        M = update_bias_gain(M, info.gain, Ht, E[t].expand(N, m, 1))
         P = P_new
     err = est - x
     emp = err.T @ err / N
-    model = persistent_cov(P[0], M[0], sigma_b**2)
+    var = torch.tensor([sigma_b**2] * m + [sigma_f**2], dtype=F64)
+    model = persistent_cov(P[0], M[0], var)
     rel = (emp.diagonal() / model.diagonal() - 1).abs()
     assert rel.max() < 0.04, (emp.diagonal(), model.diagonal())
     sd = model.diagonal().sqrt()
     assert_close(emp / (sd[:, None] * sd[None]), model / (sd[:, None] * sd[None]), rtol=0,
                  atol=0.02)
-    if sigma_b > 0:  # the filter's own covariance misses most of the constant entries' error
+    if sigma_b > 0 or sigma_f > 0:  # the filter's own covariance misses most of the
+        # constant entries' error
         assert (emp.diagonal()[1:] > 2.0 * P[0].diagonal()[1:]).all()
         # and a per-frame repeated error shrinks nothing: M stays as large as one frame's gain
         assert (M[0].norm(dim=-1)[1:] > 0.2).all()
+    if sigma_f > 0 and sigma_b == 0:  # the consider column alone carries the extra error
+        assert_close(model, persistent_cov(P[0], M[0, :, -1:], sigma_f**2), rtol=0, atol=0)

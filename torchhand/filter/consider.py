@@ -12,6 +12,11 @@ gain ``K`` and Jacobian ``H`` of each step,
 where ``E_t`` places the step's rows in ``b``. The estimate's error covariance is then the
 filter's own plus ``M diag(σ_b²) Mᵀ`` (the white part and the repeating part are
 independent). Nothing of this is fed back: the mean and the gains are the filter's.
+
+A parameter the filter holds fixed at an assumed value (a *consider* parameter, e.g. the
+fingers' thickness taken from the model file) is one more repeating error: an error ``δf`` in
+it moves every frame's observations by ``E_t δf`` with ``E_t = ∂h/∂f``, so it is one more
+column of ``b`` whose ``E_t`` column is that derivative.
 """
 
 from __future__ import annotations
@@ -24,18 +29,22 @@ from ..core import symmetrize
 __all__ = ["carry_bias_gain", "persistent_cov", "update_bias_gain"]
 
 
-def update_bias_gain(M: Tensor, K: Tensor, H: Tensor) -> Tensor:
-    """``M`` through a Kalman update whose m rows are the k = m repeating errors, in order.
+def update_bias_gain(M: Tensor, K: Tensor, H: Tensor, E: Tensor | None = None) -> Tensor:
+    """``M`` through a Kalman update whose m rows are the first m repeating errors, in order,
+    and whose rows move with the last j by ``E``.
 
     Args:
-        M: (B, n, m) the error's sensitivity to the repeating errors before the update.
+        M: (B, n, m + j) the error's sensitivity to the repeating errors before the update.
         K: (B, n, m) the update's gain (zero columns for rows it did not use).
         H: (B, m, n) its Jacobian (rows it did not use: zero).
+        E: (B, m, j) the rows' derivative with respect to the last j errors (consider
+            parameters), or None for j = 0.
 
     Returns:
-        (B, n, m) ``(I - K H) M + K``.
+        (B, n, m + j) ``(I - K H) M + K [I | E]``.
     """
-    return M - K @ (H @ M) + K
+    KE = K if E is None else torch.cat([K, K @ E], -1)
+    return M - K @ (H @ M) + KE
 
 
 def persistent_cov(cov: Tensor, M: Tensor, var: Tensor | float) -> Tensor:

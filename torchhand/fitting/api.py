@@ -41,6 +41,8 @@ class FitOutput:
     model: str
     cov: Tensor | None = None  # (B, T, n, n) when asked for
     finger_scale: Tensor | None = None  # (B, T) silhouette fits: finger thickness / the model's
+    finger_width_ratio: Tensor | None = None  # (B, T) silhouette fits: the fingers' widths seen
+    # over the model's (NaN until a finger is seen whole; see SilhouetteTrack)
 
     @property
     def shape(self) -> Tensor:
@@ -53,7 +55,7 @@ class FitOutput:
         out = {"mean": self.mean[i, :T], "std": self.std[i, :T], "keypoints": self.keypoints[i, :T],
                "hypotheses": self.hypotheses[i, :T], "flags": self.flags[i, :T]}
         out = {k: v.cpu().numpy() for k, v in out.items()}
-        for k in ("cov", "finger_scale"):
+        for k in ("cov", "finger_scale", "finger_width_ratio"):
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)[i, :T].cpu().numpy()
         out["names"] = np.array(self.names)
@@ -170,4 +172,5 @@ def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress) -> FitOutp
     out = _output(m, tr.mean.to(dtype), tr.std.to(dtype),
                   None if tr.cov is None else tr.cov.to(dtype), tr.n_live, flags)
     out.finger_scale = tr.finger_scale.to(dtype)
+    out.finger_width_ratio = tr.finger_width_ratio.to(dtype)
     return out

@@ -15,6 +15,7 @@ torch thread count; other thread counts move the last bits only).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,10 +30,33 @@ from ..io.results import read_summary, save_npz, write_summary
 from ..model.hand import load_model
 from .api import fit
 
-__all__ = ["SequenceResult", "fit_chunk", "fit_dataset", "plan_chunks", "RESULT_INDEPENDENT"]
+__all__ = ["SequenceResult", "check_result", "fit_chunk", "fit_dataset", "plan_chunks",
+           "RESULT_INDEPENDENT", "THIN_FINGERS_BELOW"]
 
 RESULT_INDEPENDENT = ("batch", "threads")
 """Config fields that change speed and memory, not results: a fit may resume with others."""
+
+THIN_FINGERS_BELOW = 0.9
+"""a silhouette fit whose last ``finger_width_ratio`` is below this gets a warning (summary
+and stderr). Silhouette experiment, 20 seeds per user, last frame: on the model's own masks
+it reads 1.09 / 1.03 (median; none below), on the tapered hand drawn with the file's thickness
+0.97 / 0.92 (4 of 40 below, their r13 fine), on fingers drawn 0.7× as thick 0.86 / 0.79 (37 of
+40 below; median |r13 error| 9.6 px). Fingers drawn 1.35× as thick read 1.11 / 1.01 and are
+not warned of: the tracked scale takes a thicker finger up wholly, the hand coming out
+smaller within its length ranges, where a thinner one makes it larger than they allow."""
+
+
+def check_result(arrays: dict[str, np.ndarray]) -> list[str]:
+    """Warnings about one sequence's result arrays (empty: none)."""
+    wr = arrays.get("finger_width_ratio")
+    if wr is None or not len(wr) or not np.isfinite(wr[-1]) or wr[-1] >= THIN_FINGERS_BELOW:
+        return []
+    r = float(wr[-1])
+    return [f"finger_width_ratio {r:.2f}: the fingers' widths read {r:.2f}x the model's at "
+            f"the tracked scale, so the hand's fingers are thinner than the model file's for its "
+            f"size, and its estimated size is likely too large (by up to {1 / r:.2f}x) with a "
+            f"σ too small; give the model file this hand's link thickness, or try --set "
+            f"silhouettes.adapt_finger_thickness=true"]
 
 
 @dataclass
@@ -189,6 +213,15 @@ class _Progress:
                                                               else ""), refresh=False)
             self.bar.update(len(results))
 
+    def warn(self, name: str, warnings: list[str]):
+        """Each warning on stderr, above the bar."""
+        for w in warnings:
+            msg = f"warning: {name}: {w}"
+            if self.bar is not None:
+                self.bar.write(msg, file=sys.stderr)
+            elif not self.quiet:
+                print(msg, file=sys.stderr)
+
     def close(self):
         if self.bar is not None:
             self.bar.close()
@@ -257,6 +290,9 @@ def fit_dataset(inputs: Iterable[str | Path], out: str | Path, config: FitConfig
                     summary["sequences"][r.name] = {"status": "done", "frames": r.frames,
                                                     "seconds": round(r.seconds, 4),
                                                     "source": r.source}
+                    if warns := check_result(r.arrays):
+                        summary["sequences"][r.name]["warnings"] = warns
+                        bar.warn(r.name, warns)
                 else:
                     summary["sequences"][r.name] = {"status": "failed", "error": r.error,
                                                     "frames": r.frames, "source": r.source}

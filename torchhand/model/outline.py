@@ -76,10 +76,12 @@ class OutlineSamples:
         self.K = len(self.side_capsule) + len(self.cap_capsule) + len(self.box_coef)
 
     # ------------------------------------------------------------------------------------
-    def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None
-                            ) -> tuple[Tensor, Tensor, Tensor]:
+    def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None,
+                            thickness: bool = False) -> tuple[Tensor, ...]:
         """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n);
         ``finger_scale`` (B,): each hand's finger radii as a multiple of the model's (None: 1).
+        With ``thickness``, also ``dp_df`` (B, K, 2): the samples' derivative with respect to
+        the fingers' thickness as a multiple of the model file's (zero on the palm).
         """
         model = self.model
         L = model.layout
@@ -103,7 +105,8 @@ class OutlineSamples:
         ht = self.half_thick.to(dt).to(dev).expand(B, -1)  # (B, S)
         if finger_scale is not None:
             ht = ht * finger_scale.to(dt).to(dev)[:, None]
-        r = ht * cam.image_scale(q)[:, None]  # (B, S)
+        s_img = cam.image_scale(q)[:, None]
+        r = ht * s_img  # (B, S)
         dr = torch.zeros(B, ht.shape[1], n, dtype=dt, device=dev)
         if cam.kind != "orthographic":  # ∂|q|²/∂q = 2q
             dr[..., L.q] = ht[..., None] * 2 * q[:, None, :]
@@ -133,7 +136,12 @@ class OutlineSamples:
         p = torch.cat([p_side, p_cap, p_box], 1)
         J = torch.cat([j_side, j_cap, j_box], 1)
         vis = self._visible(p, a, b, r, x)
-        return p, J, vis
+        if not thickness:
+            return p, J, vis
+        r0 = self.half_thick.to(dt).to(dev)[None] * s_img  # ∂r/∂f: the file's radius, (B, S)
+        df = torch.cat([(sg[:, None] * r0[:, c, None]) * nh[:, c], r0[:, cc, None] * dirc,
+                        torch.zeros_like(p_box)], 1)  # (B, K, 2)
+        return p, J, vis, df
 
     def _visible(self, p: Tensor, a: Tensor, b: Tensor, r: Tensor, x: Tensor) -> Tensor:
         """(B, K) bool: the sample lies on the outline of the union of all parts."""

@@ -47,11 +47,13 @@ _COST_SLACK = 1e-3
 @dataclass
 class _Linearisation:
     """The outline at some states, rows ``(R,)``: distances ``d`` (R, K), their Jacobian
-    ``Hm`` (R, K, n), the samples visible ``vis`` and inside the image ``inside`` (R, K), and
-    the prior part of J, ``prior`` (R,)."""
+    ``Hm`` (R, K, n) and derivative ``Hf`` (R, K) with respect to the fingers' thickness (as a
+    multiple of the model file's), the samples visible ``vis`` and inside the image ``inside``
+    (R, K), and the prior part of J, ``prior`` (R,)."""
 
     d: Tensor
     Hm: Tensor
+    Hf: Tensor
     vis: Tensor
     inside: Tensor
     prior: Tensor
@@ -68,8 +70,8 @@ class _Linearisation:
         return _Linearisation(*(getattr(self, name)[idx] for name in _FIELDS))
 
 
-_FIELDS = ("d", "Hm", "vis", "inside", "prior")
-_FIELDS_AT = ("d", "vis", "inside", "prior")  # all but the Jacobian
+_FIELDS = ("d", "Hm", "Hf", "vis", "inside", "prior")
+_FIELDS_AT = ("d", "vis", "inside", "prior")  # all but the derivatives
 
 
 def _no_worse(a: _Linearisation, b: _Linearisation, std: float, saturation: float) -> Tensor:
@@ -83,15 +85,17 @@ def _no_worse(a: _Linearisation, b: _Linearisation, std: float, saturation: floa
 
 @dataclass
 class OutlineUpdate:
-    """The result: ``mean`` (R, n), ``cov`` (R, n, n), the last linearisation's ``info`` and
-    Jacobian ``Hm`` (R, K, n), per row how many steps were ``halved`` and ``refused`` (R,)
-    long, and per mask whether the start's chain was kept, ``from_start`` (B,) bool (None
-    without a start or unchecked)."""
+    """The result: ``mean`` (R, n), ``cov`` (R, n, n), the last linearisation's ``info``,
+    Jacobian ``Hm`` (R, K, n) and the distances' derivative ``Hf`` (R, K) with respect to the
+    fingers' thickness, per row how many steps were ``halved`` and ``refused`` (R,) long, and
+    per mask whether the start's chain was kept, ``from_start`` (B,) bool (None without a
+    start or unchecked)."""
 
     mean: Tensor
     cov: Tensor
     info: UpdateInfo
     Hm: Tensor
+    Hf: Tensor
     halved: Tensor
     refused: Tensor
     from_start: Tensor | None = None
@@ -167,8 +171,8 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
     info = up.info
     info = UpdateInfo(*(None if (v := getattr(info, f.name)) is None else v[pick]
                         for f in fields(UpdateInfo)))
-    return OutlineUpdate(up.mean[pick], up.cov[pick], info, up.Hm[pick], up.halved[pick],
-                         up.refused[pick], use)
+    return OutlineUpdate(up.mean[pick], up.cov[pick], info, up.Hm[pick], up.Hf[pick],
+                         up.halved[pick], up.refused[pick], use)
 
 
 def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations, backtracks,
@@ -190,7 +194,8 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
     def linearise(x: Tensor, idx: Tensor | None) -> _Linearisation:
         """The outline at states ``x`` (R, n) of rows ``idx`` (R,) (None: all BH, in order)."""
         fs_x = fs if fs is None or idx is None else fs[idx]  # (R,) those rows' scales
-        p, J, vis = outline.points_and_jacobian(x, fs_x)  # (R, K, 2), (R, K, 2, n), (R, K)
+        # (R, K, 2), (R, K, 2, n), (R, K), (R, K, 2)
+        p, J, vis, dp_df = outline.points_and_jacobian(x, fs_x, thickness=True)
         if idx is not None:  # the maps are per mask: place the rows among all B·H
             p_all = p.new_zeros(BH, K, 2)
             p_all[idx] = p
@@ -203,13 +208,14 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         # (R, K, n): ∂d/∂x = ∇dᵀ ∂p/∂x, written out (a broadcast product summed over the 2
         # image axes is ~3× slower)
         Hm = torch.addcmul(g[..., 0, None] * J[..., 0, :], g[..., 1, None], J[..., 1, :])
+        Hf = (g * dp_df).sum(-1)
         prior = d.new_zeros(len(d))
         if backtracks > 0:  # (the unchecked update never compares costs)
             Li = L if idx is None else L[idx]
             e = x - (m if idx is None else m[idx])
             prior = torch.linalg.solve_triangular(Li, e[..., None], upper=False)[..., 0] \
                 .square().sum(-1)
-        return _Linearisation(d, Hm, vis, ok, prior)
+        return _Linearisation(d, Hm, Hf, vis, ok, prior)
 
     x = x0.reshape(BH, n).clone()
     lin = linearise(x, None)
@@ -226,7 +232,7 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
             m, P, y_hat, lin.Hm, var, rows, chol=(L, pd), need_cov=last,
             cov_R=var * cov_factor if cov_factor != 1 else None)
         x_new = retract(m, x_new)
-        Hm_used = lin.Hm
+        Hm_used, Hf_used = lin.Hm, lin.Hf
         if backtracks == 0:
             x = x_new
             if not last:
@@ -252,4 +258,4 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
             alpha *= 0.5
         halved += (tries > 0).long()
         refused[pend] += 1
-    return OutlineUpdate(x, cov, info, Hm_used, halved, refused), lin
+    return OutlineUpdate(x, cov, info, Hm_used, Hf_used, halved, refused), lin
