@@ -131,12 +131,14 @@ class PipelineConfig:
     outline samples' derivative with respect to the thickness); the estimate is the same
     either way, bit for bit. Off by default, since measured it does not make the σ honest
     where it would matter: on fingers drawn 0.7× / 1.35× the model's (tapered hand, 20 seeds
-    per user) r13 within ±2σ stays 0.05 / 0.05 and 0.45 / 0.10 at 0.1, as on the model's own
-    masks (1.00 / 1.00) and the tapered 1× hand (1.00 / 0.95). On those two the estimate's
-    sensitivity to the thickness is -31 to -35 px of r13 per unit, what the thin hand's error
-    shows (+10.7 / +9.4 px at -0.3); but on a hand whose thickness is off, the length ranges'
-    truncation holds the shape and shrinks both its covariance and that sensitivity (-20 / -6
-    px per unit at 0.7×), and the reported, truncated σ grows by 2-10 % only."""
+    per user) r13 within ±2σ is 0.05 / 0.05 and 0.45 / 0.10 at 0.1 (0.05 / 0.00 and 0.45 /
+    0.10 without, untruncated); on the model's own masks and the tapered 1× hand 1.00 / 1.00
+    and 1.00 / 0.95 either way. On those two the estimate's sensitivity to the thickness is
+    -31 to -35 px of r13 per unit, what the thin hand's error shows (+10.7 / +9.4 px at
+    -0.3); but on a hand whose thickness is off, the length ranges' truncation holds the
+    shape and shrinks both its covariance and that sensitivity (-20 / -6 px per unit at
+    0.7×), and the truncation of the reported belief takes most of the added spread back
+    (own masks: r13 σ 3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
