@@ -245,6 +245,12 @@ def test_thin_fingers_are_warned_of_in_the_summary_and_on_stderr(tmp_path, keypo
     assert "0.70" in s["sequences"]["seq_00000"]["warnings"][0]
     err = capsys.readouterr().err
     assert err.count("warning: ") == 1 and "warning: seq_00000: finger_width_ratio 0.70" in err
+    # the command line says so at the end, --quiet or not, and still succeeds
+    calls.clear()
+    rc, so, se = _run(capsys, "fit", str(keypoint_set), "--out", str(tmp_path / "cli"),
+                      "--model", "five_finger", "--quiet")
+    assert rc == 0 and "5 of 5 sequences done" in so
+    assert "1 sequence with warnings, first seq_00000: finger_width_ratio 0.70" in se
 
 
 def test_ctrl_c_exits_130_and_keeps_finished(tmp_path, keypoint_set):

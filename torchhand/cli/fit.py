@@ -69,6 +69,13 @@ def run(args: argparse.Namespace) -> int:
            f"{s['fitted_now']} fitted now"
            + (f", {s['frames_per_s']:.0f} frames/s" if s["fitted_now"] else "") + f") in {args.out}")
     print(msg)
+    warned = [k for k, v in s["sequences"].items() if v.get("warnings")]
+    if warned:  # (each was also printed as it was written, unless --quiet)
+        n = len(warned)
+        print(f"torchhand fit: {n} sequence{'s' if n > 1 else ''} with warnings, first "
+              f"{warned[0]}: "
+              f"{s['sequences'][warned[0]]['warnings'][0]} (see {args.out}/summary.json)",
+              file=sys.stderr)
     if s["failed"]:
         bad = [k for k, v in s["sequences"].items() if v.get("status") == "failed"]
         first = s["sequences"][bad[0]]["error"]
