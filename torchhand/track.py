@@ -279,6 +279,12 @@ class PipelineConfig:
     only image scale × size is seen, and a known finger thickness is what fixes the absolute
     size; measured, the width ratio takes on the tracked scale's error (on the model's own
     masks 1.23 / 1.03 for the two users, median) and the shape drifts (r13 1.5 -> 5 px)."""
+    adapt_thin_fingers_below: float = 0.0
+    """a sequence whose fingers' measured width ratio (``SilhouetteTrack.finger_width_ratio``,
+    with the file's thickness) is below this once ``adapt_thin_after_frames`` frames are seen
+    adapts its finger thickness as ``adapt_finger_thickness`` does, from then on (0: never)."""
+    adapt_thin_after_frames: int = 20
+    """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -295,7 +301,7 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
-        for name in ("persistent_outline_px", "finger_thickness_std"):
+        for name in ("persistent_outline_px", "finger_thickness_std", "adapt_thin_fingers_below"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
@@ -309,6 +315,10 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {v!r}")
+        a = self.adapt_thin_after_frames
+        if isinstance(a, bool) or not isinstance(a, int) or a < 1:
+            raise ValueError(f"PipelineConfig.adapt_thin_after_frames: expected an int >= 1, got "
+                             f"{a!r}")
         it = self.contour_iterations
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "
@@ -753,6 +763,7 @@ class SilhouetteTracker:
                                "fingers", "cov", "own", "fscale", "wratio")}
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
+        thin = torch.zeros(B, dtype=torch.bool)  # sequences adapting (adapt_thin_fingers_below)
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
@@ -828,6 +839,11 @@ class SilhouetteTracker:
             widths = torch.cat(ratios, 1)  # (B, F · frames) NaN where a finger was not whole
             if cfg.adapt_finger_thickness:  # for the next frame: this one's fit used the last
                 fscale = finger_scale(widths)
+            elif cfg.adapt_thin_fingers_below > 0 and t + 1 >= cfg.adapt_thin_after_frames:
+                med = torch.nanmedian(widths, dim=1).values
+                thin |= torch.isfinite(med) & (med < cfg.adapt_thin_fingers_below)
+                if bool(thin.any()):
+                    fscale = torch.where(thin, finger_scale(widths), 1.0)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1

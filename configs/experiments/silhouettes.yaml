@@ -332,6 +332,12 @@ pipeline:
   # finger thickness is what fixes the hand's absolute size, and on the model's own masks the
   # measured ratio takes on the tracked scale's error (median r13 error 1.5 -> 5 px).
   adapt_finger_thickness: false
+  # a sequence whose fingers' measured width ratio (finger_width_ratio, with the file's
+  # thickness) is below this once adapt_thin_after_frames frames are seen adapts its finger
+  # thickness as adapt_finger_thickness does, from then on (0: never).
+  adapt_thin_fingers_below: 0.0
+  # frames of widths before adapt_thin_fingers_below may act (>= 1).
+  adapt_thin_after_frames: 20
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

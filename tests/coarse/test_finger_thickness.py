@@ -220,3 +220,31 @@ def test_the_tracker_learns_each_sequences_finger_thickness(scene):
     # with the file's thickness the ratio still reads each hand within 25 % (0.77 and 1.33)
     ratio_off = off.finger_width_ratio[:, -1].double()
     assert ((ratio_off / factors).log().abs() < math.log(1.25)).all()
+
+
+def test_only_a_sequence_whose_fingers_read_thin_adapts(scene):
+    """``adapt_thin_fingers_below``: once ``adapt_thin_after_frames`` frames are seen, a
+    sequence whose measured width ratio is below the threshold adapts from then on (its
+    finger scale the clamped ratio, as ``adapt_finger_thickness`` gives it); the other keeps
+    the file's thickness, and its track is the one without adapting."""
+    base, _, masks, factors = scene
+    small = PipelineConfig(init_block_draws=8, init_starts=2, track_block_draws=6,
+                           track_refine_steps=4, track_palm_turns=4, kept_candidates=6,
+                           coarse=replace(PipelineConfig().coarse, candidates=24,
+                                          init_candidates=192, keep=4, refine_steps=1))
+    plain = SilhouetteTracker(base, small).track(masks)
+    auto = SilhouetteTracker(base, replace(small, adapt_thin_fingers_below=0.9,
+                                           adapt_thin_after_frames=2)).track(masks)
+    wr = auto.finger_width_ratio
+    assert wr[0, 1] < 0.9 and (plain.finger_width_ratio[1] > 0.9).all()  # 0.7× and 1.4×
+    assert (auto.finger_scale[:, 0] == 1).all()  # too early
+    torch.testing.assert_close(auto.finger_scale[0, 1:], wr[0, 1:].clamp(0.5, 2.0), rtol=0,
+                               atol=0)
+    assert (auto.finger_scale[1] == 1).all()
+    torch.testing.assert_close(auto.mean[1], plain.mean[1], rtol=0, atol=0)
+    torch.testing.assert_close(auto.mean[0, :2], plain.mean[0, :2], rtol=0, atol=0)
+    assert not torch.allclose(auto.mean[0, 2:], plain.mean[0, 2:])
+    for field, bad in (("adapt_thin_fingers_below", -0.1), ("adapt_thin_after_frames", 0),
+                       ("adapt_thin_after_frames", 2.5)):
+        with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
+            PipelineConfig(**{field: bad})
