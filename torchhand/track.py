@@ -282,8 +282,20 @@ class PipelineConfig:
     adapt_thin_fingers_below: float = 0.0
     """a sequence whose fingers' measured width ratio (``SilhouetteTrack.finger_width_ratio``,
     with the file's thickness) is below this once ``adapt_thin_after_frames`` frames are seen
-    adapts its finger thickness as ``adapt_finger_thickness`` does, from then on (0: never)."""
-    adapt_thin_after_frames: int = 20
+    adapts its finger thickness as ``adapt_finger_thickness`` does, from then on (0: never).
+    A thinner finger makes the hand come out larger than its length ranges allow, and the
+    ratio then reads low; a thicker one is taken up by the tracked scale and does not show,
+    so only thin fingers are caught. Opt-in: it rescues part of a thin hand's shape but
+    costs the tapered hand (fingers as thick as the file's on average, 0.92 at the true
+    poses) its σ. Silhouette experiment, last frame, against never, at 0.85 after 5 frames:
+    fingers drawn 0.7× the model's (20 seeds per user), 37 of 40 sequences adapt, median r13
+    error 10.7 / 9.39 -> 6.03 / 4.71 px, r13 within ±2σ 0.05 / 0.05 -> 0.40 / 0.55, joint
+    RMSE 6.84 / 5.81 -> 6.73 / 5.10°; the tapered hand (50 seeds per user), r13 1.13 / 1.18
+    -> 1.26 / 1.67 px, within ±2σ 0.96 / 0.96 -> 0.96 / 0.78, joint RMSE 6.50 / 6.16 ->
+    7.39 / 5.60°, recall 0.898 / 0.909 -> 0.888 / 0.925; with a forearm (20) within ±2σ
+    0.95 / 0.95 -> 0.85 / 0.75. From frame 20 on instead of 5: 7.87 / 7.67 px on the thin
+    hand (the shape has settled by then)."""
+    adapt_thin_after_frames: int = 5
     """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
@@ -365,8 +377,8 @@ class SilhouetteTrack:
     # as fresh evidence and the file's finger thickness as known (as ``std`` where
     # persistent_outline_px and finger_thickness_std are 0)
     finger_scale: Tensor | None = None  # (B, T) the fingers' thickness over the model's as
-    # measured up to each frame, which the next frame uses (adapt_finger_thickness; 1 where it
-    # is off, or until a finger is seen whole)
+    # measured up to each frame, which the next frame uses (adapt_finger_thickness, or a
+    # sequence caught by adapt_thin_fingers_below; 1 elsewhere, or until a finger is seen whole)
     finger_width_ratio: Tensor | None = None  # (B, T) the fingers' widths in the image over
     # the model's at the tracked scale, the median over the last 64 frames of the fingers
     # seen whole (NaN until one is), whether or not adapt_finger_thickness uses it: far from

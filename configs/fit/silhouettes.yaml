@@ -326,10 +326,14 @@ silhouettes:
   adapt_finger_thickness: false
   # a sequence whose fingers' measured width ratio (finger_width_ratio, with the file's
   # thickness) is below this once adapt_thin_after_frames frames are seen adapts its finger
-  # thickness as adapt_finger_thickness does, from then on (0: never).
+  # thickness as adapt_finger_thickness does, from then on (0: never). Thin fingers make the
+  # hand come out larger than its length ranges allow, and the ratio then reads low (fingers
+  # 0.7x the model's: median r13 error 10.7 / 9.4 -> 6.0 / 4.7 px at 0.85); thicker ones do
+  # not show. Opt-in: on the tapered hand, as thick as the file's on average, r13 within
+  # +-2 sigma fell 0.96 / 0.96 -> 0.96 / 0.78.
   adapt_thin_fingers_below: 0.0
   # frames of widths before adapt_thin_fingers_below may act (>= 1).
-  adapt_thin_after_frames: 20
+  adapt_thin_after_frames: 5
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

@@ -232,6 +232,9 @@ def test_thin_fingers_are_warned_of_in_the_summary_and_on_stderr(tmp_path, keypo
     for ok in ([np.nan, 0.5, lo], [1.4], [0.5, np.nan], []):
         assert dataset.check_result({"finger_width_ratio": np.array(ok)}) == []
     assert dataset.check_result({"mean": np.zeros((3, 2))}) == []
+    (warn,) = dataset.check_result({"finger_width_ratio": np.array([0.8, 0.8, 0.8]),
+                                    "finger_scale": np.array([1.0, 0.79, 0.8])})
+    assert "fingers 0.80x the file's from frame 3 of 3 on" in warn
     # the wiring: the first sequence written (name order) reads thin
     calls = []
     real = dataset.check_result

@@ -212,7 +212,8 @@ def test_the_tracker_learns_each_sequences_finger_thickness(scene):
     wr = out.finger_width_ratio
     torch.testing.assert_close(out.finger_scale, torch.where(
         torch.isfinite(wr), wr.clamp(0.5, 2.0), torch.ones_like(wr)), rtol=0, atol=0)
-    off = SilhouetteTracker(base, replace(small, adapt_finger_thickness=False)).track(masks)
+    off = SilhouetteTracker(base, replace(small, adapt_finger_thickness=False,
+                                          adapt_thin_fingers_below=0.0)).track(masks)
     assert (off.finger_scale == 1).all()
     assert not torch.allclose(off.mean, out.mean)
     # measured either way; the first frame's before anything is fed back
@@ -230,6 +231,7 @@ def test_only_a_sequence_whose_fingers_read_thin_adapts(scene):
     base, _, masks, factors = scene
     small = PipelineConfig(init_block_draws=8, init_starts=2, track_block_draws=6,
                            track_refine_steps=4, track_palm_turns=4, kept_candidates=6,
+                           adapt_thin_fingers_below=0.0,
                            coarse=replace(PipelineConfig().coarse, candidates=24,
                                           init_candidates=192, keep=4, refine_steps=1))
     plain = SilhouetteTracker(base, small).track(masks)

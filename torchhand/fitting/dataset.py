@@ -52,11 +52,17 @@ def check_result(arrays: dict[str, np.ndarray]) -> list[str]:
     if wr is None or not len(wr) or not np.isfinite(wr[-1]) or wr[-1] >= THIN_FINGERS_BELOW:
         return []
     r = float(wr[-1])
+    fs = arrays.get("finger_scale")
+    used = np.flatnonzero(fs != 1) if fs is not None else np.zeros(0, dtype=int)
+    # finger_scale[t] is what frame t + 1 uses; frames counted from 1
+    adapted = (f" (it tracked with fingers {float(fs[-1]):.2f}x the file's from frame "
+               f"{int(used[0]) + 2} of {len(fs)} on, which takes up part of that)"
+               if len(used) else "")
     return [f"finger_width_ratio {r:.2f}: the fingers' widths read {r:.2f}x the model's at "
             f"the tracked scale, so the hand's fingers are thinner than the model file's for its "
             f"size, and its estimated size is likely too large (by up to {1 / r:.2f}x) with a "
-            f"σ too small; give the model file this hand's link thickness, or try --set "
-            f"silhouettes.adapt_finger_thickness=true"]
+            f"σ too small{adapted}; give the model file this hand's link thickness, or try "
+            f"--set silhouettes.adapt_finger_thickness=true"]
 
 
 @dataclass

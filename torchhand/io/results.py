@@ -15,7 +15,8 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
     model ()                    model name
     cov (T, n, n)               only when asked for
     finger_scale (T,)           silhouette fits: the fingers' thickness over the model file's,
-                                measured up to each frame (1 unless adapt_finger_thickness)
+                                measured up to each frame (1 unless adapt_finger_thickness,
+                                or the fingers read thin: adapt_thin_fingers_below)
     finger_width_ratio (T,)     silhouette fits: the fingers' widths in the image over the
                                 model's at the tracked scale, median of the last 64 frames
                                 (NaN until a finger is seen whole); far from 1, the size is off
