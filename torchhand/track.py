@@ -849,11 +849,11 @@ class SilhouetteTracker:
                 hs = self._contour_update(hs, sd, start, secs, fscale)
             ratios = ratios[-(_WIDTH_WINDOW - 1):] + [sobs.width_ratio]
             widths = torch.cat(ratios, 1)  # (B, F · frames) NaN where a finger was not whole
+            measured = torch.nanmedian(widths, dim=1).values  # (B,) NaN until one is
             if cfg.adapt_finger_thickness:  # for the next frame: this one's fit used the last
                 fscale = finger_scale(widths)
             elif cfg.adapt_thin_fingers_below > 0 and t + 1 >= cfg.adapt_thin_after_frames:
-                med = torch.nanmedian(widths, dim=1).values
-                thin |= torch.isfinite(med) & (med < cfg.adapt_thin_fingers_below)
+                thin |= torch.isfinite(measured) & (measured < cfg.adapt_thin_fingers_below)
                 if bool(thin.any()):
                     fscale = torch.where(thin, finger_scale(widths), 1.0)
             t3 = time.perf_counter()
@@ -865,7 +865,7 @@ class SilhouetteTracker:
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
             out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             out["fscale"].append(torch.ones(B, dtype=dtype) if fscale is None else fscale)
-            out["wratio"].append(torch.nanmedian(widths, dim=1).values.to(dtype))
+            out["wratio"].append(measured.to(dtype))
             if hs.bias_gain is not None and self._follows_repeating_errors:
                 # the estimate as before; its covariance with the repeating errors' part
                 M_b = hs.bias_gain[ar, bi]
