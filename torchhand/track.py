@@ -288,7 +288,7 @@ class PipelineConfig:
     so only thin fingers are caught. Opt-in: it rescues part of a thin hand's shape but
     costs the tapered hand (fingers as thick as the file's on average, 0.92 at the true
     poses) its σ. Silhouette experiment, last frame, against never, at 0.85 after 5 frames:
-    fingers drawn 0.7× the model's (20 seeds per user), 37 of 40 sequences adapt, median r13
+    fingers drawn 0.7× the model's (20 seeds per user), 38 of 40 sequences adapt, median r13
     error 10.7 / 9.39 -> 6.03 / 4.71 px, r13 within ±2σ 0.05 / 0.05 -> 0.40 / 0.55, joint
     RMSE 6.84 / 5.81 -> 6.73 / 5.10°; the tapered hand (50 seeds per user), r13 1.13 / 1.18
     -> 1.26 / 1.67 px, within ±2σ 0.96 / 0.96 -> 0.96 / 0.78, joint RMSE 6.50 / 6.16 ->
