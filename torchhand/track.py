@@ -28,7 +28,7 @@ from torch import Tensor
 from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
                                 project_to_constraints)
 from .coarse.correspondence import (FingerTable, ObservationConfig, SilhouetteObservations,
-                                    finger_scale)
+                                    scale_of_median)
 from .coarse.proposals import FingerProposals
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             joint_distance, merge, palm_turns, subset_target)
@@ -851,11 +851,11 @@ class SilhouetteTracker:
             widths = torch.cat(ratios, 1)  # (B, F · frames) NaN where a finger was not whole
             measured = torch.nanmedian(widths, dim=1).values  # (B,) NaN until one is
             if cfg.adapt_finger_thickness:  # for the next frame: this one's fit used the last
-                fscale = finger_scale(widths)
+                fscale = scale_of_median(measured)
             elif cfg.adapt_thin_fingers_below > 0 and t + 1 >= cfg.adapt_thin_after_frames:
                 thin |= torch.isfinite(measured) & (measured < cfg.adapt_thin_fingers_below)
                 if bool(thin.any()):
-                    fscale = torch.where(thin, finger_scale(widths), 1.0)
+                    fscale = torch.where(thin, scale_of_median(measured), 1.0)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1

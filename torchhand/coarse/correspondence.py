@@ -27,7 +27,8 @@ from ..features.lines import fit_line
 from ..features.types import HandFeatures
 from ..model.hand import HandModel
 
-__all__ = ["ObservationConfig", "SilhouetteObservations", "FingerTable", "finger_scale"]
+__all__ = ["ObservationConfig", "SilhouetteObservations", "FingerTable", "finger_scale",
+           "scale_of_median"]
 
 
 @dataclass(frozen=True)
@@ -268,5 +269,10 @@ def finger_scale(ratios: Tensor, lo: float = 0.5, hi: float = 2.0) -> Tensor:
     :attr:`SilhouetteObservations.width_ratio` (NaN = none): their median, clamped to
     ``[lo, hi]``; 1 where there is none. The median: a protrusion of two fingers side by side
     measures twice one finger's width, and such frames are common."""
-    med = torch.nanmedian(ratios, dim=1).values
+    return scale_of_median(torch.nanmedian(ratios, dim=1).values, lo, hi)
+
+
+def scale_of_median(med: Tensor, lo: float = 0.5, hi: float = 2.0) -> Tensor:
+    """:func:`finger_scale` from the median width ratio ``med`` (B,) already taken (NaN:
+    none seen)."""
     return torch.where(torch.isfinite(med), med.clamp(lo, hi), torch.ones_like(med))
