@@ -34,11 +34,13 @@ from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_sea
                             joint_distance, merge, palm_turns, subset_target)
 from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
+from .features.cleanup import as_mask_batch
 from .features.distance import SignedDistance
 from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
+from .resample import StateScaling, palm_radii, resample_masks, working_factor
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
@@ -297,6 +299,18 @@ class PipelineConfig:
     hand (the shape has settled by then)."""
     adapt_thin_after_frames: int = 5
     """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
+    working_palm_px: float = 22.0
+    """the palm radius (px, the largest disc inside the silhouette) the pixel settings are
+    tuned for: the silhouette experiment's median on its first frame (22 for two_finger, 24.6
+    for five_finger, 240×320 masks). See ``resample_beyond``."""
+    resample_beyond: float = 1.5
+    """where the hands' palm radius (the median over a call's sequences of each one's first
+    frame showing something) is more than this many times ``working_palm_px``, every mask is
+    resampled down by one factor (a quarter-octave) to about that size, and the estimates are
+    mapped back to the input's pixels (:mod:`torchhand.resample`); <= 1: never. A hand twice
+    as large otherwise costs about four times the raster work for no better estimate. Smaller
+    hands are not resampled up. Not for an orthographic camera (its image scale is fixed, not
+    a state)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -335,10 +349,14 @@ class PipelineConfig:
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "
                              f"{it!r}")
+        if not self.working_palm_px > 0:
+            raise ValueError(f"PipelineConfig.working_palm_px: expected a number > 0, got "
+                             f"{self.working_palm_px!r}")
         k = self.kept_candidates
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
-        for name in ("track_turn_shift_px", "track_turn_quat_rel"):
+        for name in ("track_turn_shift_px", "track_turn_quat_rel", "working_palm_px",
+                     "resample_beyond"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
@@ -383,6 +401,9 @@ class SilhouetteTrack:
     # the model's at the tracked scale, the median over the last 64 frames of the fingers
     # seen whole (NaN until one is), whether or not adapt_finger_thickness uses it: far from
     # 1, the hand's fingers are not as thick as the model file's, and its size is off
+    resampled: float = 1.0  # the factor the masks were resampled by before tracking
+    # (PipelineConfig.resample_beyond); every estimate is in the input's pixels
+    palm_radius_px: float = math.nan  # the hands' palm radius that factor was chosen from
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -750,7 +771,38 @@ class SilhouetteTracker:
                              f"{initial.mean.shape[0]}")
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
-        return self._track(masks, self._workers, progress, initial, keep_cov)
+        s, palm = self._working_factor(masks)
+        if s == 1:
+            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0)
+            return dataclasses.replace(tr, palm_radius_px=palm)
+        sc = StateScaling(self.model.layout, s)
+        if initial is not None:
+            initial = initial.replace(
+                mean=sc.to_working(initial.mean), cov=sc.cov_to_working(initial.cov),
+                bias_gain=None if initial.bias_gain is None else
+                sc.rows_to_working(initial.bias_gain))
+        tr = self._track(masks, self._workers, progress, initial, keep_cov, s)
+        return dataclasses.replace(
+            tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
+            candidates=sc.to_input(tr.candidates),
+            cov=None if tr.cov is None else sc.cov_to_input(tr.cov),
+            filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
+            resampled=s, palm_radius_px=palm)
+
+    def _working_factor(self, masks: Tensor) -> tuple[float, float]:
+        """(s, palm radius) for masks (B, T, H, W): ``PipelineConfig.resample_beyond``. Each
+        sequence's radius is that of its first frame showing something (of the first 8)."""
+        cfg = self.config
+        if cfg.resample_beyond <= 1 or self.model.camera.kind == "orthographic":
+            return 1.0, math.nan
+        B, T = masks.shape[:2]
+        radii = np.full(B, np.nan)
+        for t in range(min(T, 8)):
+            todo = np.flatnonzero(~np.isfinite(radii))
+            if todo.size == 0:
+                break
+            radii[todo] = palm_radii(as_mask_batch(masks[torch.from_numpy(todo), t]))
+        return working_factor(radii[:, None], cfg.working_palm_px, cfg.resample_beyond)
 
     def close(self) -> None:
         """Stops the feature worker processes (also done at exit)."""
@@ -765,8 +817,15 @@ class SilhouetteTracker:
         self.close()
 
     def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
-               keep_cov: bool) -> SilhouetteTrack:
+               keep_cov: bool, s: float) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)."""
         B, T = masks.shape[:2]
+
+        def frame(t: int) -> Tensor:  # (B, H', W') frame t as the pipeline sees it
+            if s == 1:
+                return masks[:, t]
+            return torch.from_numpy(resample_masks(as_mask_batch(masks[:, t]), s))
+
         cfg = self.config
         dtype = getattr(torch, cfg.dtype)
         g = torch.Generator().manual_seed(cfg.seed)
@@ -779,7 +838,8 @@ class SilhouetteTracker:
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
-        pending = workers.submit(masks[:, 0])
+        now = frame(0)
+        pending = workers.submit(now)
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
         hs = self._with_bias_gain(hs)
         for t in range(T):
@@ -787,8 +847,9 @@ class SilhouetteTracker:
             pm = None  # the most probable hypothesis' prediction, on a tracked frame
             feats = pending.result()
             if t + 1 < T:
-                pending = workers.submit(masks[:, t + 1])
-            mask_t = cut_forearm(masks[:, t], feats) if cfg.cut_forearm else masks[:, t]
+                nxt = frame(t + 1)
+                pending = workers.submit(nxt)
+            mask_t = cut_forearm(now, feats) if cfg.cut_forearm else now
             t1 = time.perf_counter()
             target = self.matcher.target(mask_t, dtype).with_finger_scale(fscale)
             if hs is None:
@@ -885,6 +946,8 @@ class SilhouetteTracker:
             out["fingers"].append((sobs.match >= 0).sum(-1))
             if progress:
                 progress(t + 1, T)
+            if t + 1 < T:
+                now = nxt
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,

@@ -334,6 +334,15 @@ silhouettes:
   adapt_thin_fingers_below: 0.0
   # frames of widths before adapt_thin_fingers_below may act (>= 1).
   adapt_thin_after_frames: 5
+  # the palm radius (px, the largest disc inside the silhouette) the pixel settings are tuned
+  # for: the silhouette experiment's median on its first frame (22 for two_finger, 24.6 for
+  # five_finger, 240x320 masks).
+  working_palm_px: 22.0
+  # where the hands' palm radius (median over a call's sequences of each one's first frame)
+  # is more than this many times working_palm_px, every mask is resampled down by one
+  # quarter-octave factor to about that size and the estimates are mapped back to the
+  # input's pixels (smaller hands are not resampled up); <= 1: never.
+  resample_beyond: 1.5
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

@@ -1,0 +1,148 @@
+"""Masks resampled to the tuned hand size (torchhand.resample): the state's map against the
+camera's projection and autograd, the factor's rule, and a tracker on masks twice the size
+returning the same track in the input's pixels."""
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchhand.coarse.search import CoarseConfig
+from torchhand.model import load_model
+from torchhand.resample import StateScaling, palm_radius, resample_masks, working_factor
+from torchhand.synth import Motion, render_masks, synthesize_motion
+from torchhand.track import PipelineConfig, SilhouetteTracker
+from torchhand.tracker import initial_belief
+from torchhand.tracker.hypotheses import HypothesisSet
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model("two_finger")
+
+
+@pytest.mark.parametrize("s", [0.5, 2 ** -0.75, 2 ** 0.25, 2.0])
+def test_state_map_moves_every_image_point_as_the_resampling(model, s):
+    """Projecting the mapped state gives each point's image position resampled,
+    s (p + 1/2) - 1/2, for a weak-perspective camera."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(5, model.n, generator=g, dtype=F64)
+    x[:, model.layout.t] *= 50
+    p = torch.randn(5, 7, 3, generator=g, dtype=F64) * 30
+    L, cam = model.layout, model.camera
+    sc = StateScaling(L, s)
+    w = sc.to_working(x)
+    want = s * (cam.project(x[:, L.t], x[:, L.q], p) + 0.5) - 0.5
+    torch.testing.assert_close(cam.project(w[:, L.t], w[:, L.q], p), want, rtol=1e-12,
+                               atol=1e-10)
+    torch.testing.assert_close(sc.to_input(w), x, rtol=1e-12, atol=1e-10)
+    sh = L.shape
+    torch.testing.assert_close(w[:, L.theta.start: sh.stop], x[:, L.theta.start: sh.stop],
+                               rtol=0, atol=0)
+
+
+def test_covariance_map_is_the_jacobian_sandwich(model):
+    g = torch.Generator().manual_seed(1)
+    A = torch.randn(2, model.n, model.n, generator=g, dtype=F64)
+    cov = A @ A.mT
+    x = torch.randn(model.n, dtype=F64)
+    sc = StateScaling(model.layout, 2 ** 0.75)
+    J = torch.autograd.functional.jacobian(sc.to_working, x)
+    torch.testing.assert_close(sc.cov_to_working(cov), J @ cov @ J.T, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sc.cov_to_input(sc.cov_to_working(cov)), cov, rtol=1e-12,
+                               atol=1e-12)
+    std = cov.diagonal(dim1=-2, dim2=-1).sqrt()
+    torch.testing.assert_close(sc.std_to_input(sc.cov_to_working(cov).diagonal(
+        dim1=-2, dim2=-1).sqrt()), std, rtol=1e-12, atol=1e-12)
+    M = torch.randn(2, model.n, 4, generator=g, dtype=F64)  # rows move as the state does
+    torch.testing.assert_close(sc.rows_to_working(M), J @ M, rtol=1e-12, atol=1e-12)
+
+
+def test_working_factor_rule():
+    assert working_factor(np.array([[22.0], [30.0], [15.0]]), 22.0, 1.5) == (1.0, 22.0)
+    assert working_factor(np.array([[8.0]]), 22.0, 1.5) == (1.0, 8.0)  # small: never up
+    s, r = working_factor(np.array([[44.0], [np.nan], [46.0], [0.0]]), 22.0, 1.5)
+    assert s == 0.5 and r == 45.0  # NaN and 0 (nothing seen) are not counted
+    s, _ = working_factor(np.array([[22.0 * 1.6]]), 22.0, 1.5)
+    assert s == 2 ** -0.75  # 1/1.6 rounded to a quarter-octave (1/1.68)
+    s, _ = working_factor(np.array([[22.0 * 1.52]]), 22.0, 1.5)
+    assert s == 2 ** -0.5  # 1/1.52 -> 2^-0.5, the nearest quarter-octave
+    s, _ = working_factor(np.array([[22.0 * 1.05]]), 22.0, 1.02)
+    assert s == 2 ** -0.25  # beyond the band, never rounded back to 1
+    assert working_factor(np.array([[80.0]]), 22.0, 0.0) == (1.0, 80.0)  # never
+    s, r = working_factor(np.full((3, 2), np.nan), 22.0, 1.5)
+    assert s == 1.0 and np.isnan(r)
+
+
+def test_palm_radius_of_a_disc_with_a_hole_and_a_blob():
+    m = np.zeros((200, 240), np.uint8)
+    cv2.circle(m, (120, 100), 40, 1, -1)
+    cv2.circle(m, (120, 100), 6, 0, -1)  # a hole: filled
+    cv2.circle(m, (20, 20), 8, 1, -1)  # a small blob: not the largest
+    assert abs(palm_radius(m) - 40) <= 1.0
+    assert np.isnan(palm_radius(np.zeros_like(m)))
+
+
+@pytest.mark.parametrize("s", [0.5, 2 ** -0.75, 2 ** 0.75, 2.0])
+def test_resampled_disc_lands_where_the_state_map_says(s):
+    m = np.zeros((240, 320), np.uint8)
+    cv2.circle(m, (130, 90), 30, 1, -1)
+    r = resample_masks(m[None], s)[0]
+    assert r.shape == (round(240 * s), round(320 * s)) and set(np.unique(r)) <= {0, 1}
+    ys, xs = np.nonzero(m)
+    yr, xr = np.nonzero(r)
+    np.testing.assert_allclose([xr.mean(), yr.mean()],
+                               s * (np.array([xs.mean(), ys.mean()]) + 0.5) - 0.5, atol=0.15)
+    assert abs(np.sqrt(len(xr) / np.pi) - s * np.sqrt(len(xs) / np.pi)) < 0.3
+
+
+def _config():
+    return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
+                                              refine_steps=1), init_block_draws=8,
+                          init_starts=2, track_block_draws=6, track_refine_steps=4,
+                          track_palm_turns=4, kept_candidates=6, dtype="float64")
+
+
+@pytest.mark.parametrize("continuing", [False, True])
+def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(model,
+                                                                                continuing):
+    """Masks whose every pixel is a 2×2 block: the tracker measures palms twice the tuned
+    size, resamples by exactly 1/2 (area averaging gives back the original masks) and maps
+    the estimates back, so its track is the original's mapped by s = 2 — from the first-frame
+    search, or continuing from a belief given in the larger masks' pixels."""
+    g = torch.Generator().manual_seed(3)
+    x = synthesize_motion(model, model.rough_shape().expand(2, -1), 4, g,
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
+    big = masks.repeat_interleave(2, 2).repeat_interleave(2, 3)
+    cfg = replace(_config(), working_palm_px=26.0)  # these palms: ~27 px, twice that -> 1/2
+    kw, kw_big = {}, {}
+    if continuing:
+        L = model.layout
+        mean, cov = initial_belief(model, x[:, 0, L.pose], model.rough_shape(), cfg.tracker)
+        hs = HypothesisSet.from_belief(mean, cov, cfg.tracker.hypotheses)
+        up = StateScaling(L, 2.0)
+        kw = {"initial": hs}
+        kw_big = {"initial": hs.replace(mean=up.to_working(hs.mean),
+                                        cov=up.cov_to_working(hs.cov))}
+        masks, big = masks[:, 1:], big[:, 1:]
+    one = SilhouetteTracker(model, cfg).track(masks, keep_cov=True, **kw)
+    two = SilhouetteTracker(model, cfg).track(big, keep_cov=True, **kw_big)
+    assert one.resampled == 1.0 and two.resampled == 0.5
+    assert 1.8 < two.palm_radius_px / one.palm_radius_px < 2.2
+    back = StateScaling(model.layout, 2.0)  # the original's pixels -> the larger masks'
+    for got, want in ((two.mean, back.to_working(one.mean)),
+                      (two.candidates, back.to_working(one.candidates)),
+                      (two.cov, back.cov_to_working(one.cov))):
+        torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-9)
+    g2 = back._gain(one.std, False)
+    torch.testing.assert_close(two.std, one.std * g2, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(two.filter_std, one.filter_std * g2, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(two.coarse_energy, one.coarse_energy, rtol=1e-9, atol=1e-12)
+    # resample_beyond <= 1: never resampled, no radius measured
+    off = SilhouetteTracker(model, replace(cfg, resample_beyond=1.0)).track(big[:1, :1])
+    assert off.resampled == 1.0 and np.isnan(off.palm_radius_px)
