@@ -146,3 +146,8 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
     # resample_beyond <= 1: never resampled, no radius measured
     off = SilhouetteTracker(model, replace(cfg, resample_beyond=1.0)).track(big[:1, :1])
     assert off.resampled == 1.0 and np.isnan(off.palm_radius_px)
+
+
+def test_tracker_refuses_sequences_without_frames(model):
+    with pytest.raises(ValueError, match="at least one frame"):
+        SilhouetteTracker(model, _config()).track(torch.zeros(2, 0, 240, 320, dtype=torch.uint8))

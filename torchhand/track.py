@@ -40,7 +40,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
-from .resample import StateScaling, palm_radii, resample_masks, working_factor
+from .resample import StateScaling, resample_masks, working_factor
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
@@ -412,6 +412,16 @@ class SilhouetteTrack:
             if isinstance(getattr(self, f.name), Tensor)})
 
 
+class _Ready:
+    """Features already extracted, as a pending extraction gives them."""
+
+    def __init__(self, feats: HandFeatures, seconds: float):
+        self.feats, self.seconds = feats, seconds
+
+    def result(self) -> HandFeatures:
+        return self.feats
+
+
 class SilhouetteTracker:
     """Tracks hands in silhouette sequences.
 
@@ -766,14 +776,22 @@ class SilhouetteTracker:
         masks = torch.as_tensor(masks)
         B = check_shape(masks, "B T H W", name="masks",
                         hint="B sequences of T binary silhouettes")["B"]
+        if masks.shape[1] == 0:
+            raise ValueError(f"masks: expected at least one frame per sequence, got shape "
+                             f"{tuple(masks.shape)} (T = 0)")
         if initial is not None and initial.mean.shape[0] != B:
             raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
                              f"{initial.mean.shape[0]}")
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
-        s, palm = self._working_factor(masks)
+        # the first frame's features at the input's size give the hands' size; where they
+        # are kept (no resampling) the tracking starts from them
+        t0 = time.perf_counter()
+        first = _Ready(self._workers.submit(masks[:, 0]).result(), 0.0)
+        first.seconds = time.perf_counter() - t0
+        s, palm = self._working_factor(first.feats)
         if s == 1:
-            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0)
+            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0, first)
             return dataclasses.replace(tr, palm_radius_px=palm)
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
@@ -781,7 +799,7 @@ class SilhouetteTracker:
                 mean=sc.to_working(initial.mean), cov=sc.cov_to_working(initial.cov),
                 bias_gain=None if initial.bias_gain is None else
                 sc.rows_to_working(initial.bias_gain))
-        tr = self._track(masks, self._workers, progress, initial, keep_cov, s)
+        tr = self._track(masks, self._workers, progress, initial, keep_cov, s, None)
         return dataclasses.replace(
             tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
             candidates=sc.to_input(tr.candidates),
@@ -789,20 +807,14 @@ class SilhouetteTracker:
             filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
             resampled=s, palm_radius_px=palm)
 
-    def _working_factor(self, masks: Tensor) -> tuple[float, float]:
-        """(s, palm radius) for masks (B, T, H, W): ``PipelineConfig.resample_beyond``. Each
-        sequence's radius is that of its first frame showing something (of the first 8)."""
+    def _working_factor(self, first: HandFeatures) -> tuple[float, float]:
+        """(s, palm radius) from the first frame's features: ``PipelineConfig.resample_beyond``
+        (sequences whose palm is not seen there do not count)."""
         cfg = self.config
         if cfg.resample_beyond <= 1 or self.model.camera.kind == "orthographic":
             return 1.0, math.nan
-        B, T = masks.shape[:2]
-        radii = np.full(B, np.nan)
-        for t in range(min(T, 8)):
-            todo = np.flatnonzero(~np.isfinite(radii))
-            if todo.size == 0:
-                break
-            radii[todo] = palm_radii(as_mask_batch(masks[torch.from_numpy(todo), t]))
-        return working_factor(radii[:, None], cfg.working_palm_px, cfg.resample_beyond)
+        r = torch.where(first.palm_valid, first.palm_radius.double(), math.nan)
+        return working_factor(r[:, None].numpy(), cfg.working_palm_px, cfg.resample_beyond)
 
     def close(self) -> None:
         """Stops the feature worker processes (also done at exit)."""
@@ -817,8 +829,9 @@ class SilhouetteTracker:
         self.close()
 
     def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
-               keep_cov: bool, s: float) -> SilhouetteTrack:
-        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)."""
+               keep_cov: bool, s: float, first: _Ready | None) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels);
+        ``first``: the first frame's features where already extracted."""
         B, T = masks.shape[:2]
 
         def frame(t: int) -> Tensor:  # (B, H', W') frame t as the pipeline sees it
@@ -839,7 +852,9 @@ class SilhouetteTracker:
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
         now = frame(0)
-        pending = workers.submit(now)
+        pending = workers.submit(now) if first is None else first
+        if first is not None:
+            secs["features"] += first.seconds
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
         hs = self._with_bias_gain(hs)
         for t in range(T):
