@@ -151,3 +151,23 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
 def test_tracker_refuses_sequences_without_frames(model):
     with pytest.raises(ValueError, match="at least one frame"):
         SilhouetteTracker(model, _config()).track(torch.zeros(2, 0, 240, 320, dtype=torch.uint8))
+
+
+def test_small_hands_take_a_finer_coarse_grid_not_resampled_masks(model):
+    """Palms of ~half the tuned radius: the masks stay, the coarse stage takes blocks of
+    2 px instead of 4, and the track is that of a tracker configured with that grid."""
+    g = torch.Generator().manual_seed(4)
+    x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
+                          Motion(scale=0.4, wrist=(80.0, 107.0), wrist_drift_px=5.0))
+    masks = torch.from_numpy(render_masks(model, x, 120, 160, seed=0, ragged=False))
+    cfg = _config()
+    auto = SilhouetteTracker(model, cfg).track(masks)
+    assert auto.resampled == 1.0 and auto.coarse_grid_scale == 0.5
+    assert auto.palm_radius_px * cfg.resample_beyond < cfg.working_palm_px
+    fixed = SilhouetteTracker(model, replace(cfg, resample_beyond=0.0, coarse=replace(
+        cfg.coarse, grid_scale=0.5))).track(masks)
+    assert fixed.coarse_grid_scale == 0.5
+    torch.testing.assert_close(auto.mean, fixed.mean, rtol=0, atol=0)
+    torch.testing.assert_close(auto.candidates, fixed.candidates, rtol=0, atol=0)
+    plain = SilhouetteTracker(model, replace(cfg, resample_beyond=0.0)).track(masks)
+    assert plain.coarse_grid_scale == 0.25

@@ -305,12 +305,16 @@ class PipelineConfig:
     for five_finger, 240×320 masks). See ``resample_beyond``."""
     resample_beyond: float = 1.5
     """where the hands' palm radius (the median over a call's sequences of each one's first
-    frame showing something) is more than this many times ``working_palm_px``, every mask is
-    resampled down by one factor (a quarter-octave) to about that size, and the estimates are
-    mapped back to the input's pixels (:mod:`torchhand.resample`); <= 1: never. A hand twice
-    as large otherwise costs about four times the raster work for no better estimate. Smaller
-    hands are not resampled up. Not for an orthographic camera (its image scale is fixed, not
-    a state)."""
+    frame) is more than this many times ``working_palm_px``, every mask is resampled down by
+    one factor (a quarter-octave) to about that size, and the estimates are mapped back to the
+    input's pixels (:mod:`torchhand.resample`): a hand twice as large otherwise costs about
+    four times the raster work. Where it is less than ``working_palm_px`` over this, the
+    masks stay as they are and the coarse stage takes a finer grid instead (blocks of
+    ``round(palm / (grid_scale · working_palm_px))`` px, at least 1; ``SilhouetteTrack.
+    coarse_grid_scale``): on the experiment at 120×160 (palms 12 px, blocks of 2 px instead
+    of 4), 25 seeds per user, candidate recall 0.865 / 0.802 -> 0.942 / 0.861, joint RMSE
+    7.25 -> 6.50°, median r13 error 2.25 -> 2.06 px, r13 within ±2σ 1.00 -> 0.96. <= 1:
+    neither. Not for an orthographic camera (its image scale is fixed, not a state)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -404,6 +408,8 @@ class SilhouetteTrack:
     resampled: float = 1.0  # the factor the masks were resampled by before tracking
     # (PipelineConfig.resample_beyond); every estimate is in the input's pixels
     palm_radius_px: float = math.nan  # the hands' palm radius that factor was chosen from
+    coarse_grid_scale: float = math.nan  # the coarse grid's pixels per (resampled) image pixel:
+    # finer than CoarseConfig.grid_scale for small hands (PipelineConfig.resample_beyond)
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -436,7 +442,8 @@ class SilhouetteTracker:
 
     def __init__(self, model: HandModel, config: PipelineConfig = PipelineConfig()):
         self.model, self.config = model, config
-        self.matcher = CoarseMatcher(model, config.coarse)
+        self.matcher = CoarseMatcher(model, config.coarse)  # this call's (see _coarse_grid)
+        self._matchers = {config.coarse.grid_scale: self.matcher}
         self.filter = MultiHypothesisEKF(model, config.tracker)
         self.table = FingerTable(model)
         self.outline = OutlineSamples(model)
@@ -790,9 +797,11 @@ class SilhouetteTracker:
         first = _Ready(self._workers.submit(masks[:, 0]).result(), 0.0)
         first.seconds = time.perf_counter() - t0
         s, palm = self._working_factor(first.feats)
+        self.matcher = self._matcher_for(palm if s == 1 else math.nan)
         if s == 1:
             tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0, first)
-            return dataclasses.replace(tr, palm_radius_px=palm)
+            return dataclasses.replace(tr, palm_radius_px=palm,
+                                       coarse_grid_scale=self.matcher.config.grid_scale)
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
             initial = initial.replace(
@@ -805,7 +814,23 @@ class SilhouetteTracker:
             candidates=sc.to_input(tr.candidates),
             cov=None if tr.cov is None else sc.cov_to_input(tr.cov),
             filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
-            resampled=s, palm_radius_px=palm)
+            resampled=s, palm_radius_px=palm, coarse_grid_scale=self.matcher.config.grid_scale)
+
+    def _matcher_for(self, palm: float) -> CoarseMatcher:
+        """The coarse matcher for hands of palm radius ``palm`` (px; NaN: the configured
+        grid): where the palm is under ``working_palm_px / resample_beyond``, a finer grid,
+        whose blocks span about as many of the hand's pixels as the configured ones do at the
+        tuned size (a whole number of image pixels, at least one)."""
+        cfg = self.config
+        g = cfg.coarse.grid_scale
+        if math.isfinite(palm) and cfg.resample_beyond > 1 \
+                and palm * cfg.resample_beyond < cfg.working_palm_px:
+            g = 1.0 / max(1, round(palm / (g * cfg.working_palm_px)))
+            g = max(g, cfg.coarse.grid_scale)
+        if g not in self._matchers:
+            self._matchers[g] = CoarseMatcher(self.model, dataclasses.replace(cfg.coarse,
+                                                                              grid_scale=g))
+        return self._matchers[g]
 
     def _working_factor(self, first: HandFeatures) -> tuple[float, float]:
         """(s, palm radius) from the first frame's features: ``PipelineConfig.resample_beyond``

@@ -341,7 +341,8 @@ silhouettes:
   # where the hands' palm radius (median over a call's sequences of each one's first frame)
   # is more than this many times working_palm_px, every mask is resampled down by one
   # quarter-octave factor to about that size and the estimates are mapped back to the
-  # input's pixels (smaller hands are not resampled up); <= 1: never.
+  # input's pixels; where it is less than working_palm_px over this, the coarse stage takes
+  # a finer grid instead (the masks stay as they are); <= 1: neither.
   resample_beyond: 1.5
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
