@@ -132,8 +132,9 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
         masks, big = masks[:, 1:], big[:, 1:]
     one = SilhouetteTracker(model, cfg).track(masks, keep_cov=True, **kw)
     two = SilhouetteTracker(model, cfg).track(big, keep_cov=True, **kw_big)
-    assert one.resampled == 1.0 and two.resampled == 0.5
-    assert 1.8 < two.palm_radius_px / one.palm_radius_px < 2.2
+    assert (one.resampled == 1).all() and (two.resampled == 0.5).all()
+    assert ((two.palm_radius_px / one.palm_radius_px - 2).abs() < 0.1).all()
+    assert (one.coarse_grid_scale == 0.25).all() and (two.coarse_grid_scale == 0.25).all()
     back = StateScaling(model.layout, 2.0)  # the original's pixels -> the larger masks'
     for got, want in ((two.mean, back.to_working(one.mean)),
                       (two.candidates, back.to_working(one.candidates)),
@@ -143,9 +144,30 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
     torch.testing.assert_close(two.std, one.std * g2, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(two.filter_std, one.filter_std * g2, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(two.coarse_energy, one.coarse_energy, rtol=1e-9, atol=1e-12)
-    # resample_beyond <= 1: never resampled, no radius measured
-    off = SilhouetteTracker(model, replace(cfg, resample_beyond=1.0)).track(big[:1, :1])
-    assert off.resampled == 1.0 and np.isnan(off.palm_radius_px)
+    # resample_beyond and finer_grid_beyond <= 1: neither, no radius measured
+    off = SilhouetteTracker(model, replace(cfg, resample_beyond=1.0, finer_grid_beyond=0.0)
+                            ).track(big[:1, :1])
+    assert (off.resampled == 1).all() and off.palm_radius_px.isnan().all()
+
+
+def test_each_sequence_is_sized_alone_whatever_its_batch(model):
+    """A batch of a hand at the tuned size and one twice as large (the same canvas): each
+    sequence is resampled by its own size, and its track is what tracking it alone gives."""
+    g = torch.Generator().manual_seed(3)
+    x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    small = render_masks(model, x[:1], 480, 640, seed=0, ragged=False)  # palm ~27 px
+    big = render_masks(model, x[1:], 240, 320, seed=0, ragged=False).repeat(2, 2).repeat(2, 3)
+    masks = torch.from_numpy(np.concatenate([small, big]))
+    cfg = replace(_config(), working_palm_px=26.0)
+    both = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
+    assert both.resampled.tolist() == [1.0, 0.5]
+    for b in range(2):
+        alone = SilhouetteTracker(model, cfg).track(masks[b:b + 1], keep_cov=True)
+        for f in ("mean", "std", "candidates", "cov", "coarse_energy", "resampled",
+                  "palm_radius_px", "coarse_grid_scale", "n_live"):
+            torch.testing.assert_close(getattr(both, f)[b:b + 1], getattr(alone, f),
+                                       rtol=1e-6, atol=1e-6, equal_nan=True, msg=f)
 
 
 def test_tracker_refuses_sequences_without_frames(model):
@@ -158,16 +180,16 @@ def test_small_hands_take_a_finer_coarse_grid_not_resampled_masks(model):
     2 px instead of 4, and the track is that of a tracker configured with that grid."""
     g = torch.Generator().manual_seed(4)
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
-                          Motion(scale=0.4, wrist=(80.0, 107.0), wrist_drift_px=5.0))
+                          Motion(scale=0.35, wrist=(80.0, 107.0), wrist_drift_px=5.0))
     masks = torch.from_numpy(render_masks(model, x, 120, 160, seed=0, ragged=False))
     cfg = _config()
     auto = SilhouetteTracker(model, cfg).track(masks)
-    assert auto.resampled == 1.0 and auto.coarse_grid_scale == 0.5
-    assert auto.palm_radius_px * cfg.resample_beyond < cfg.working_palm_px
-    fixed = SilhouetteTracker(model, replace(cfg, resample_beyond=0.0, coarse=replace(
+    assert (auto.resampled == 1).all() and (auto.coarse_grid_scale == 0.5).all()
+    assert (auto.palm_radius_px * cfg.finer_grid_beyond < cfg.working_palm_px).all()
+    fixed = SilhouetteTracker(model, replace(cfg, finer_grid_beyond=0.0, coarse=replace(
         cfg.coarse, grid_scale=0.5))).track(masks)
-    assert fixed.coarse_grid_scale == 0.5
+    assert (fixed.coarse_grid_scale == 0.5).all()
     torch.testing.assert_close(auto.mean, fixed.mean, rtol=0, atol=0)
     torch.testing.assert_close(auto.candidates, fixed.candidates, rtol=0, atol=0)
-    plain = SilhouetteTracker(model, replace(cfg, resample_beyond=0.0)).track(masks)
-    assert plain.coarse_grid_scale == 0.25
+    plain = SilhouetteTracker(model, replace(cfg, finer_grid_beyond=0.0)).track(masks)
+    assert (plain.coarse_grid_scale == 0.25).all()

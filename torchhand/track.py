@@ -40,7 +40,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
-from .resample import StateScaling, resample_masks, working_factor
+from .resample import StateScaling, palm_radii, resample_masks, working_factor
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
@@ -299,22 +299,25 @@ class PipelineConfig:
     hand (the shape has settled by then)."""
     adapt_thin_after_frames: int = 5
     """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
-    working_palm_px: float = 22.0
+    working_palm_px: float = 23.0
     """the palm radius (px, the largest disc inside the silhouette) the pixel settings are
-    tuned for: the silhouette experiment's median on its first frame (22 for two_finger, 24.6
-    for five_finger, 240×320 masks). See ``resample_beyond``."""
+    tuned for: the silhouette experiment's median on its first frame (240×320 masks; its
+    sequences' own span 14.3-31.3 px). See ``resample_beyond`` and ``finer_grid_beyond``."""
     resample_beyond: float = 1.5
-    """where the hands' palm radius (the median over a call's sequences of each one's first
-    frame) is more than this many times ``working_palm_px``, every mask is resampled down by
-    one factor (a quarter-octave) to about that size, and the estimates are mapped back to the
-    input's pixels (:mod:`torchhand.resample`): a hand twice as large otherwise costs about
-    four times the raster work. Where it is less than ``working_palm_px`` over this, the
-    masks stay as they are and the coarse stage takes a finer grid instead (blocks of
-    ``round(palm / (grid_scale · working_palm_px))`` px, at least 1; ``SilhouetteTrack.
-    coarse_grid_scale``): on the experiment at 120×160 (palms 12 px, blocks of 2 px instead
-    of 4), 25 seeds per user, candidate recall 0.865 / 0.802 -> 0.942 / 0.861, joint RMSE
-    7.25 -> 6.50°, median r13 error 2.25 -> 2.06 px, r13 within ±2σ 1.00 -> 0.96. <= 1:
-    neither. Not for an orthographic camera (its image scale is fixed, not a state)."""
+    """a sequence whose palm radius (on its first frame, :func:`torchhand.resample.palm_radius`)
+    is more than this many times ``working_palm_px`` is resampled down by a quarter-octave
+    factor to about that size, and its estimates are mapped back to the input's pixels
+    (:mod:`torchhand.resample`; ``SilhouetteTrack.resampled``): a hand twice as large
+    otherwise costs about four times the raster work. Sequences sized alike are tracked
+    together. <= 1: never. Smaller hands are not resampled up (measured: their edges' noise
+    grows past what the noise settings assume). Not for an orthographic camera (its image
+    scale is fixed, not a state)."""
+    finer_grid_beyond: float = 1.75
+    """a sequence whose palm radius is less than ``working_palm_px`` over this keeps its
+    masks and filter as they are, and its coarse stage takes a finer grid: blocks of
+    ``round(palm / (grid_scale · working_palm_px))`` px, at least 1, so that a finger spans
+    about as many grid pixels as at the tuned size (``SilhouetteTrack.coarse_grid_scale``).
+    <= 1: never."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -360,7 +363,7 @@ class PipelineConfig:
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
         for name in ("track_turn_shift_px", "track_turn_quat_rel", "working_palm_px",
-                     "resample_beyond"):
+                     "resample_beyond", "finer_grid_beyond"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
@@ -405,17 +408,40 @@ class SilhouetteTrack:
     # the model's at the tracked scale, the median over the last 64 frames of the fingers
     # seen whole (NaN until one is), whether or not adapt_finger_thickness uses it: far from
     # 1, the hand's fingers are not as thick as the model file's, and its size is off
-    resampled: float = 1.0  # the factor the masks were resampled by before tracking
-    # (PipelineConfig.resample_beyond); every estimate is in the input's pixels
-    palm_radius_px: float = math.nan  # the hands' palm radius that factor was chosen from
-    coarse_grid_scale: float = math.nan  # the coarse grid's pixels per (resampled) image pixel:
-    # finer than CoarseConfig.grid_scale for small hands (PipelineConfig.resample_beyond)
+    resampled: Tensor | None = None  # (B,) the factor each sequence's masks were resampled
+    # by before tracking (PipelineConfig.resample_beyond); every estimate is in the input's px
+    palm_radius_px: Tensor | None = None  # (B,) the first frame's palm radius (NaN: not
+    # seen) that factor and the coarse grid were chosen from
+    coarse_grid_scale: Tensor | None = None  # (B,) the coarse grid's pixels per (resampled)
+    # image pixel: finer than CoarseConfig.grid_scale for small hands
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
         return dataclasses.replace(self, **{
             f.name: getattr(self, f.name)[rows] for f in dataclasses.fields(self)
             if isinstance(getattr(self, f.name), Tensor)})
+
+
+def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, palm: Tensor
+            ) -> "SilhouetteTrack":
+    """One track of B sequences from tracks of some of their rows ``(rows (b,), track)``;
+    the stage times and event counts summed."""
+    tracks = [tr for _, tr in parts]
+    out = {}
+    for f in dataclasses.fields(SilhouetteTrack):
+        vs = [getattr(tr, f.name) for tr in tracks]
+        if isinstance(vs[0], Tensor):
+            full = vs[0].new_empty((B,) + vs[0].shape[1:])
+            for (rows, _), v in zip(parts, vs):
+                full[rows] = v
+            out[f.name] = full
+        elif f.name == "seconds":
+            out[f.name] = {k: sum(v.get(k, 0) for v in vs) for k in dict.fromkeys(
+                k for v in vs for k in v)}
+        else:
+            out[f.name] = vs[0]
+    out["palm_radius_px"] = palm
+    return SilhouetteTrack(**out)
 
 
 class _Ready:
@@ -791,17 +817,45 @@ class SilhouetteTracker:
                              f"{initial.mean.shape[0]}")
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
-        # the first frame's features at the input's size give the hands' size; where they
+        # the first frame's features at the input's size give each hand's size; where they
         # are kept (no resampling) the tracking starts from them
         t0 = time.perf_counter()
         first = _Ready(self._workers.submit(masks[:, 0]).result(), 0.0)
         first.seconds = time.perf_counter() - t0
-        s, palm = self._working_factor(first.feats)
-        self.matcher = self._matcher_for(palm if s == 1 else math.nan)
+        palm = self._palm_radii(masks)
+        sizes = [self._sizing(float(r)) for r in palm]  # (s, coarse grid scale) per sequence
+        # sequences sized alike are tracked together, so that each one's result depends on its
+        # own size alone, whatever else is in its batch
+        groups: dict[tuple[float, float], list[int]] = {}
+        for b, k in enumerate(sizes):
+            groups.setdefault(k, []).append(b)
+        if len(groups) == 1:
+            (s, g), = groups
+            tr = self._track_sized(masks, progress, initial, keep_cov, s, g, first)
+            return dataclasses.replace(tr, palm_radius_px=palm)
+        parts = []
+        for i, ((s, g), rows) in enumerate(groups.items()):
+            idx = torch.tensor(rows)
+            sub = None if initial is None else initial.replace(**{
+                f.name: getattr(initial, f.name)[idx] for f in dataclasses.fields(initial)
+                if getattr(initial, f.name) is not None})
+            part_progress = None if progress is None else (
+                lambda t, T, i=i: progress(i * T + t, len(groups) * T))
+            feats = _Ready(first.feats[idx], first.seconds * len(rows) / B)
+            parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g,
+                                                 feats)))
+        return _gather(parts, B, palm)
+
+    def _track_sized(self, masks: Tensor, progress, initial: HypothesisSet | None,
+                     keep_cov: bool, s: float, g: float, first: _Ready) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) resampled by ``s`` on a coarse grid of scale ``g``, the
+        estimates mapped back to the input's pixels."""
+        self.matcher = self._matcher_for(g)
+        B = masks.shape[0]
+        full = lambda v: torch.full((B,), v, dtype=torch.float64)  # noqa: E731
         if s == 1:
             tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0, first)
-            return dataclasses.replace(tr, palm_radius_px=palm,
-                                       coarse_grid_scale=self.matcher.config.grid_scale)
+            return dataclasses.replace(tr, resampled=full(1.0), coarse_grid_scale=full(g))
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
             initial = initial.replace(
@@ -809,37 +863,49 @@ class SilhouetteTracker:
                 bias_gain=None if initial.bias_gain is None else
                 sc.rows_to_working(initial.bias_gain))
         tr = self._track(masks, self._workers, progress, initial, keep_cov, s, None)
+        tr.seconds["features"] = tr.seconds.get("features", 0.0) + first.seconds
         return dataclasses.replace(
             tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
             candidates=sc.to_input(tr.candidates),
             cov=None if tr.cov is None else sc.cov_to_input(tr.cov),
             filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
-            resampled=s, palm_radius_px=palm, coarse_grid_scale=self.matcher.config.grid_scale)
+            resampled=full(s), coarse_grid_scale=full(g))
 
-    def _matcher_for(self, palm: float) -> CoarseMatcher:
-        """The coarse matcher for hands of palm radius ``palm`` (px; NaN: the configured
-        grid): where the palm is under ``working_palm_px / resample_beyond``, a finer grid,
-        whose blocks span about as many of the hand's pixels as the configured ones do at the
-        tuned size (a whole number of image pixels, at least one)."""
-        cfg = self.config
-        g = cfg.coarse.grid_scale
-        if math.isfinite(palm) and cfg.resample_beyond > 1 \
-                and palm * cfg.resample_beyond < cfg.working_palm_px:
-            g = 1.0 / max(1, round(palm / (g * cfg.working_palm_px)))
-            g = max(g, cfg.coarse.grid_scale)
+    def _palm_radii(self, masks: Tensor) -> Tensor:
+        """(B,) float64 each sequence's palm radius (:func:`~torchhand.resample.palm_radius`)
+        on its first frame that shows something (of the first 8; NaN where none does)."""
+        B, T = masks.shape[:2]
+        radii = np.full(B, np.nan)
+        if self.config.resample_beyond <= 1 and self.config.finer_grid_beyond <= 1:
+            return torch.from_numpy(radii)
+        for t in range(min(T, 8)):
+            todo = np.flatnonzero(~np.isfinite(radii))
+            if todo.size == 0:
+                break
+            radii[todo] = palm_radii(as_mask_batch(masks[torch.from_numpy(todo), t]))
+        return torch.from_numpy(radii)
+
+    def _matcher_for(self, g: float) -> CoarseMatcher:
+        """The coarse matcher on a grid of scale ``g`` (one per grid, kept)."""
         if g not in self._matchers:
-            self._matchers[g] = CoarseMatcher(self.model, dataclasses.replace(cfg.coarse,
-                                                                              grid_scale=g))
+            self._matchers[g] = CoarseMatcher(self.model, dataclasses.replace(
+                self.config.coarse, grid_scale=g))
         return self._matchers[g]
 
-    def _working_factor(self, first: HandFeatures) -> tuple[float, float]:
-        """(s, palm radius) from the first frame's features: ``PipelineConfig.resample_beyond``
-        (sequences whose palm is not seen there do not count)."""
+    def _sizing(self, palm: float) -> tuple[float, float]:
+        """(s, g) for a hand of palm radius ``palm`` (px; NaN: not seen): the masks'
+        resampling factor and the coarse grid's scale (``PipelineConfig.resample_beyond``,
+        ``finer_grid_beyond``). A finer grid's blocks span about as many of the hand's pixels
+        as the configured ones at the tuned size (a whole number of pixels, at least one)."""
         cfg = self.config
-        if cfg.resample_beyond <= 1 or self.model.camera.kind == "orthographic":
-            return 1.0, math.nan
-        r = torch.where(first.palm_valid, first.palm_radius.double(), math.nan)
-        return working_factor(r[:, None].numpy(), cfg.working_palm_px, cfg.resample_beyond)
+        g = cfg.coarse.grid_scale
+        if self.model.camera.kind == "orthographic" or not math.isfinite(palm):
+            return 1.0, g
+        s = working_factor(np.array([[palm]]), cfg.working_palm_px, cfg.resample_beyond)[0]
+        if s == 1 and cfg.finer_grid_beyond > 1 \
+                and palm * cfg.finer_grid_beyond < cfg.working_palm_px:
+            g = max(1.0 / max(1, round(palm / (g * cfg.working_palm_px))), g)
+        return s, g
 
     def close(self) -> None:
         """Stops the feature worker processes (also done at exit)."""

@@ -343,15 +343,17 @@ pipeline:
   # frames of widths before adapt_thin_fingers_below may act (>= 1).
   adapt_thin_after_frames: 5
   # the palm radius (px, the largest disc inside the silhouette) the pixel settings are tuned
-  # for: the silhouette experiment's median on its first frame (22 for two_finger, 24.6 for
-  # five_finger, 240x320 masks).
-  working_palm_px: 22.0
-  # where the hands' palm radius (median over a call's sequences of each one's first frame)
-  # is more than this many times working_palm_px, every mask is resampled down by one
-  # quarter-octave factor to about that size and the estimates are mapped back to the
-  # input's pixels; where it is less than working_palm_px over this, the coarse stage takes
-  # a finer grid instead (the masks stay as they are); <= 1: neither.
+  # for: the silhouette experiment's median on its first frame (240x320 masks; its sequences'
+  # own span 14.3-31.3 px).
+  working_palm_px: 23.0
+  # a sequence whose first frame's palm radius is more than this many times working_palm_px
+  # is resampled down by a quarter-octave factor to about that size, its estimates mapped
+  # back to the input's pixels; <= 1: never.
   resample_beyond: 1.5
+  # a sequence whose palm radius is less than working_palm_px over this keeps its masks, and
+  # its coarse stage takes a finer grid (blocks of about as many of the hand's pixels as at
+  # the tuned size); <= 1: never.
+  finer_grid_beyond: 1.75
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

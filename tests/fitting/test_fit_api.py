@@ -116,6 +116,9 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     # the fingers' thickness the fit used: the model file's unless asked to adapt
     assert out.finger_scale.shape == (2, 3) and (out.finger_scale == 1).all()
     assert out.arrays(1)["finger_scale"].shape == (3,)
+    # half-size masks: small hands, kept as they are, on a finer coarse grid than 1/4
+    a = out.arrays(1)
+    assert a["resampled"].shape == () and a["resampled"] == 1 and a["coarse_grid_scale"] > 0.25
 
 
 def test_filtering_only_the_keypoint_rows_equals_hiding_the_others():

@@ -43,6 +43,10 @@ class FitOutput:
     finger_scale: Tensor | None = None  # (B, T) silhouette fits: finger thickness / the model's
     finger_width_ratio: Tensor | None = None  # (B, T) silhouette fits: the fingers' widths seen
     # over the model's (NaN until a finger is seen whole; see SilhouetteTrack)
+    resampled: Tensor | None = None  # (B,) silhouette fits: each sequence's masks' resampling
+    # factor (large hands; PipelineConfig.resample_beyond)
+    coarse_grid_scale: Tensor | None = None  # (B,) silhouette fits: the coarse grid's scale
+    # (finer for small hands)
 
     @property
     def shape(self) -> Tensor:
@@ -58,6 +62,9 @@ class FitOutput:
         for k in ("cov", "finger_scale", "finger_width_ratio"):
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)[i, :T].cpu().numpy()
+        for k in ("resampled", "coarse_grid_scale"):  # one number per sequence
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)[i].cpu().numpy()
         out["names"] = np.array(self.names)
         out["is_shape"] = self.is_shape.cpu().numpy()
         out["keypoint_names"] = np.array(self.keypoint_names)
@@ -173,4 +180,5 @@ def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress) -> FitOutp
                   None if tr.cov is None else tr.cov.to(dtype), tr.n_live, flags)
     out.finger_scale = tr.finger_scale.to(dtype)
     out.finger_width_ratio = tr.finger_width_ratio.to(dtype)
+    out.resampled, out.coarse_grid_scale = tr.resampled, tr.coarse_grid_scale
     return out

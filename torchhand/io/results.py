@@ -20,6 +20,10 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
     finger_width_ratio (T,)     silhouette fits: the fingers' widths in the image over the
                                 model's at the tracked scale, median of the last 64 frames
                                 (NaN until a finger is seen whole); far from 1, the size is off
+    resampled (), coarse_grid_scale ()
+                                silhouette fits: the factor the masks were resampled by (large
+                                hands; estimates are in the input's pixels), the coarse grid's
+                                pixels per (resampled) pixel (finer for small hands)
 """
 
 from __future__ import annotations
