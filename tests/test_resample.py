@@ -11,7 +11,7 @@ import torch
 
 from torchhand.coarse.search import CoarseConfig
 from torchhand.model import load_model
-from torchhand.resample import StateScaling, palm_radius, resample_masks, working_factor
+from torchhand.resample import StateScaling, hand_size, resample_masks, working_factor
 from torchhand.synth import Motion, render_masks, synthesize_motion
 from torchhand.track import PipelineConfig, SilhouetteTracker
 from torchhand.tracker import initial_belief
@@ -78,13 +78,13 @@ def test_working_factor_rule():
     assert s == 1.0 and np.isnan(r)
 
 
-def test_palm_radius_of_a_disc_with_a_hole_and_a_blob():
+def test_hand_size_of_a_disc_with_a_hole_and_a_blob():
     m = np.zeros((200, 240), np.uint8)
     cv2.circle(m, (120, 100), 40, 1, -1)
     cv2.circle(m, (120, 100), 6, 0, -1)  # a hole: filled
     cv2.circle(m, (20, 20), 8, 1, -1)  # a small blob: not the largest
-    assert abs(palm_radius(m) - 40) <= 1.0
-    assert np.isnan(palm_radius(np.zeros_like(m)))
+    assert abs(hand_size(m) - np.sqrt(np.pi) * 40) <= 1.5
+    assert np.isnan(hand_size(np.zeros_like(m)))
 
 
 @pytest.mark.parametrize("s", [0.5, 2 ** -0.75, 2 ** 0.75, 2.0])
@@ -110,7 +110,7 @@ def _config():
 @pytest.mark.parametrize("continuing", [False, True])
 def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(model,
                                                                                 continuing):
-    """Masks whose every pixel is a 2×2 block: the tracker measures palms twice the tuned
+    """Masks whose every pixel is a 2×2 block: the tracker measures hands twice the tuned
     size, resamples by exactly 1/2 (area averaging gives back the original masks) and maps
     the estimates back, so its track is the original's mapped by s = 2 — from the first-frame
     search, or continuing from a belief given in the larger masks' pixels."""
@@ -119,7 +119,7 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
                           Motion(scale=0.8, wrist=(160.0, 215.0)))
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=0, ragged=False))
     big = masks.repeat_interleave(2, 2).repeat_interleave(2, 3)
-    cfg = replace(_config(), working_palm_px=26.0)  # these palms: ~27 px, twice that -> 1/2
+    cfg = replace(_config(), working_size_px=66.0)  # these hands: ~65 px, twice that -> 1/2
     kw, kw_big = {}, {}
     if continuing:
         L = model.layout
@@ -133,7 +133,7 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
     one = SilhouetteTracker(model, cfg).track(masks, keep_cov=True, **kw)
     two = SilhouetteTracker(model, cfg).track(big, keep_cov=True, **kw_big)
     assert (one.resampled == 1).all() and (two.resampled == 0.5).all()
-    assert ((two.palm_radius_px / one.palm_radius_px - 2).abs() < 0.1).all()
+    assert ((two.hand_size_px / one.hand_size_px - 2).abs() < 0.05).all()
     assert (one.coarse_grid_scale == 0.25).all() and (two.coarse_grid_scale == 0.25).all()
     back = StateScaling(model.layout, 2.0)  # the original's pixels -> the larger masks'
     for got, want in ((two.mean, back.to_working(one.mean)),
@@ -147,7 +147,7 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
     # resample_beyond and finer_grid_beyond <= 1: neither, no radius measured
     off = SilhouetteTracker(model, replace(cfg, resample_beyond=1.0, finer_grid_beyond=0.0)
                             ).track(big[:1, :1])
-    assert (off.resampled == 1).all() and off.palm_radius_px.isnan().all()
+    assert (off.resampled == 1).all() and off.hand_size_px.isnan().all()
 
 
 def test_each_sequence_is_sized_alone_whatever_its_batch(model):
@@ -156,16 +156,16 @@ def test_each_sequence_is_sized_alone_whatever_its_batch(model):
     g = torch.Generator().manual_seed(3)
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
                           Motion(scale=0.8, wrist=(160.0, 215.0)))
-    small = render_masks(model, x[:1], 480, 640, seed=0, ragged=False)  # palm ~27 px
+    small = render_masks(model, x[:1], 480, 640, seed=0, ragged=False)  # size ~65 px
     big = render_masks(model, x[1:], 240, 320, seed=0, ragged=False).repeat(2, 2).repeat(2, 3)
     masks = torch.from_numpy(np.concatenate([small, big]))
-    cfg = replace(_config(), working_palm_px=26.0)
+    cfg = replace(_config(), working_size_px=66.0)
     both = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
     assert both.resampled.tolist() == [1.0, 0.5]
     for b in range(2):
         alone = SilhouetteTracker(model, cfg).track(masks[b:b + 1], keep_cov=True)
         for f in ("mean", "std", "candidates", "cov", "coarse_energy", "resampled",
-                  "palm_radius_px", "coarse_grid_scale", "n_live"):
+                  "hand_size_px", "coarse_grid_scale", "n_live"):
             torch.testing.assert_close(getattr(both, f)[b:b + 1], getattr(alone, f),
                                        rtol=1e-6, atol=1e-6, equal_nan=True, msg=f)
 
@@ -176,7 +176,7 @@ def test_tracker_refuses_sequences_without_frames(model):
 
 
 def test_small_hands_take_a_finer_coarse_grid_not_resampled_masks(model):
-    """Palms of ~half the tuned radius: the masks stay, the coarse stage takes blocks of
+    """Hands of ~0.4 times the tuned size: the masks stay, the coarse stage takes blocks of
     2 px instead of 4, and the track is that of a tracker configured with that grid."""
     g = torch.Generator().manual_seed(4)
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
@@ -185,7 +185,7 @@ def test_small_hands_take_a_finer_coarse_grid_not_resampled_masks(model):
     cfg = _config()
     auto = SilhouetteTracker(model, cfg).track(masks)
     assert (auto.resampled == 1).all() and (auto.coarse_grid_scale == 0.5).all()
-    assert (auto.palm_radius_px * cfg.finer_grid_beyond < cfg.working_palm_px).all()
+    assert (auto.hand_size_px * cfg.finer_grid_beyond < cfg.working_size_px).all()
     fixed = SilhouetteTracker(model, replace(cfg, finer_grid_beyond=0.0, coarse=replace(
         cfg.coarse, grid_scale=0.5))).track(masks)
     assert (fixed.coarse_grid_scale == 0.5).all()

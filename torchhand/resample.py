@@ -1,13 +1,14 @@
 """Masks of large hands resampled to the hand size the pipeline's pixel settings are tuned for.
 
 The coarse raster's grid, the search's steps and spreads, the outline's noise and the
-feature thresholds are lengths in pixels, tuned on hands whose palm spans ~22 px in radius
-(the silhouette experiment's 240×320 masks). A hand twice as large costs about four times
-the raster work (and its maps the memory) for no better estimate. So the tracker measures the
-hands' size on the first frame and, where it is well above the tuned one, resamples every
+feature thresholds are lengths in pixels, tuned on hands of the silhouette experiment's size
+(240×320 masks; :func:`hand_size` ~70 px). A hand twice as large costs about four times the
+raster work (and its maps the memory) for no better estimate. So the tracker measures each
+hand's size on its first frame and, where it is well above the tuned one, resamples every
 mask down by one factor ``s`` (a quarter-octave, ``2^(k/4)``) and maps the estimates back.
-Small hands are left as they are: growing their masks would also grow their edges' noise
-past what the noise settings assume (measured: the σ grew overconfident, for no clear gain).
+Small hands' masks are left as they are: growing them would also grow their edges' noise
+past what the noise settings assume (measured: the σ grew overconfident); their coarse stage
+takes a finer grid instead (:class:`~torchhand.track.SilhouetteTracker`).
 
 Resampling by ``s`` (OpenCV's convention: pixel centres at integers, the image's corner at
 -½) takes an image point ``p`` to ``s (p + ½) - ½``. Under weak perspective the image is
@@ -24,52 +25,51 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .core.distance import exact_distance
 from .model.layout import ParameterLayout
 
-__all__ = ["palm_radius", "palm_radii", "working_factor", "resample_masks", "StateScaling"]
+__all__ = ["hand_size", "hand_sizes", "working_factor", "resample_masks", "StateScaling"]
 
 
-def palm_radius(mask: np.ndarray) -> float:
-    """(H, W) uint8 0/1 -> radius (px) of the largest disc inside its largest blob, holes
-    filled (the palm's, for a hand); NaN for an empty mask."""
+def hand_size(mask: np.ndarray) -> float:
+    """(H, W) uint8 0/1 -> the square root of the area (px) inside its largest blob's outer
+    outline (holes filled, other blobs left out); NaN for an empty mask. It varies less with
+    the pose than the palm's width does: on the silhouette experiment's first frames its
+    largest over its smallest is 1.4-1.6, the palm's inscribed radius' 2.0 (a palm seen
+    edge-on is thin for many frames)."""
     cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not cs:
         return math.nan
-    blob = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), np.uint8)  # a zero border
-    cv2.drawContours(blob, [max(cs, key=cv2.contourArea)], -1, 1, thickness=cv2.FILLED,
-                     offset=(1, 1))
-    return float(exact_distance(blob).max())
+    return math.sqrt(max(cv2.contourArea(c) for c in cs)) or math.nan
 
 
-def palm_radii(masks: np.ndarray) -> np.ndarray:
-    """(N, H, W) uint8 0/1 -> (N,) :func:`palm_radius` of each."""
-    return np.array([palm_radius(m) for m in masks], dtype=np.float64).reshape(len(masks))
+def hand_sizes(masks: np.ndarray) -> np.ndarray:
+    """(N, H, W) uint8 0/1 -> (N,) :func:`hand_size` of each."""
+    return np.array([hand_size(m) for m in masks], dtype=np.float64).reshape(len(masks))
 
 
-def working_factor(radii: np.ndarray, palm_px: float, beyond: float) -> tuple[float, float]:
-    """The resampling factor of B sequences, and the palm radius it is based on.
+def working_factor(sizes: np.ndarray, tuned_px: float, beyond: float) -> tuple[float, float]:
+    """The resampling factor of hands of the given sizes, and the size it is based on.
 
     Args:
-        radii: (B, F) :func:`palm_radius` of each sequence's first F frames (NaN: nothing
-            seen). A sequence's radius is the median of its finite ones, the batch's the
-            median over its sequences.
-        palm_px: the palm radius the pixel settings are tuned for.
-        beyond: resample where the measured radius is more than this many times ``palm_px``
+        sizes: (B, F) :func:`hand_size` of F frames of B sequences (NaN: nothing seen). A
+            sequence's size is the median of its finite ones, several sequences' the median
+            over them.
+        tuned_px: the size the pixel settings are tuned for.
+        beyond: resample where the measured size is more than this many times ``tuned_px``
             (<= 1: never).
 
     Returns:
-        (s, measured): s = 1 up to ``beyond`` times ``palm_px``, where nothing is seen, or
-        where ``beyond <= 1``; else ``palm_px / measured`` rounded to a quarter-octave (< 1).
-        ``measured`` is NaN where nothing is seen.
+        (s, measured): s = 1 up to ``beyond`` times ``tuned_px``, where nothing is seen, or
+        where ``beyond <= 1``; else ``tuned_px / measured`` rounded to a quarter-octave
+        (< 1). ``measured`` is NaN where nothing is seen.
     """
-    radii = np.asarray(radii, dtype=np.float64).reshape(len(radii), -1)
-    radii = np.where(radii > 0, radii, np.nan)
-    seen = np.isfinite(radii).any(1)
+    sizes = np.asarray(sizes, dtype=np.float64).reshape(len(sizes), -1)
+    sizes = np.where(sizes > 0, sizes, np.nan)
+    seen = np.isfinite(sizes).any(1)
     if not seen.any():
         return 1.0, math.nan
-    measured = float(np.median(np.nanmedian(radii[seen], axis=1)))
-    ratio = palm_px / measured
+    measured = float(np.median(np.nanmedian(sizes[seen], axis=1)))
+    ratio = tuned_px / measured
     if beyond <= 1 or ratio >= 1 / beyond:
         return 1.0, measured
     return min(2.0 ** (round(4 * math.log2(ratio)) / 4), 2 ** -0.25), measured

@@ -40,7 +40,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
-from .resample import StateScaling, palm_radii, resample_masks, working_factor
+from .resample import StateScaling, hand_sizes, resample_masks, working_factor
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
@@ -299,23 +299,25 @@ class PipelineConfig:
     hand (the shape has settled by then)."""
     adapt_thin_after_frames: int = 5
     """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
-    working_palm_px: float = 23.0
-    """the palm radius (px, the largest disc inside the silhouette) the pixel settings are
-    tuned for: the silhouette experiment's median on its first frame (240×320 masks; its
-    sequences' own span 14.3-31.3 px). See ``resample_beyond`` and ``finer_grid_beyond``."""
+    working_size_px: float = 70.0
+    """the hand size (px, the square root of the silhouette's area,
+    :func:`torchhand.resample.hand_size`) the pixel settings are tuned for: the silhouette
+    experiment's median on its first frame (240×320 masks; 68.5 for two_finger, 72.3 for
+    five_finger; its sequences span 54.7-92.3 px, with a forearm up to 92). See
+    ``resample_beyond`` and ``finer_grid_beyond``."""
     resample_beyond: float = 1.5
-    """a sequence whose palm radius (on its first frame, :func:`torchhand.resample.palm_radius`)
-    is more than this many times ``working_palm_px`` is resampled down by a quarter-octave
-    factor to about that size, and its estimates are mapped back to the input's pixels
-    (:mod:`torchhand.resample`; ``SilhouetteTrack.resampled``): a hand twice as large
-    otherwise costs about four times the raster work. Sequences sized alike are tracked
-    together. <= 1: never. Smaller hands are not resampled up (measured: their edges' noise
-    grows past what the noise settings assume). Not for an orthographic camera (its image
-    scale is fixed, not a state)."""
-    finer_grid_beyond: float = 1.75
-    """a sequence whose palm radius is less than ``working_palm_px`` over this keeps its
-    masks and filter as they are, and its coarse stage takes a finer grid: blocks of
-    ``round(palm / (grid_scale · working_palm_px))`` px, at least 1, so that a finger spans
+    """a sequence whose hand size on its first frame is more than this many times
+    ``working_size_px`` is resampled down by a quarter-octave factor to about that size, and
+    its estimates are mapped back to the input's pixels (:mod:`torchhand.resample`;
+    ``SilhouetteTrack.resampled``): a hand twice as large otherwise costs about four times
+    the raster work. Sequences sized alike are tracked together, so a sequence's result does
+    not depend on its batch. <= 1: never. Smaller hands are not resampled up (measured: their
+    edges' noise grows past what the noise settings assume). Not for an orthographic camera
+    (its image scale is fixed, not a state)."""
+    finer_grid_beyond: float = 1.5
+    """a sequence whose hand size is less than ``working_size_px`` over this keeps its masks
+    and filter as they are, and its coarse stage takes a finer grid: blocks of
+    ``round(size / (grid_scale · working_size_px))`` px, at least 1, so that a finger spans
     about as many grid pixels as at the tuned size (``SilhouetteTrack.coarse_grid_scale``).
     <= 1: never."""
     start_at_coarse: bool = True
@@ -356,13 +358,13 @@ class PipelineConfig:
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "
                              f"{it!r}")
-        if not self.working_palm_px > 0:
-            raise ValueError(f"PipelineConfig.working_palm_px: expected a number > 0, got "
-                             f"{self.working_palm_px!r}")
+        if not self.working_size_px > 0:
+            raise ValueError(f"PipelineConfig.working_size_px: expected a number > 0, got "
+                             f"{self.working_size_px!r}")
         k = self.kept_candidates
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
-        for name in ("track_turn_shift_px", "track_turn_quat_rel", "working_palm_px",
+        for name in ("track_turn_shift_px", "track_turn_quat_rel", "working_size_px",
                      "resample_beyond", "finer_grid_beyond"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
@@ -410,8 +412,8 @@ class SilhouetteTrack:
     # 1, the hand's fingers are not as thick as the model file's, and its size is off
     resampled: Tensor | None = None  # (B,) the factor each sequence's masks were resampled
     # by before tracking (PipelineConfig.resample_beyond); every estimate is in the input's px
-    palm_radius_px: Tensor | None = None  # (B,) the first frame's palm radius (NaN: not
-    # seen) that factor and the coarse grid were chosen from
+    hand_size_px: Tensor | None = None  # (B,) the first frame's hand size (√ of its area,
+    # px; NaN: not seen) that factor and the coarse grid were chosen from
     coarse_grid_scale: Tensor | None = None  # (B,) the coarse grid's pixels per (resampled)
     # image pixel: finer than CoarseConfig.grid_scale for small hands
 
@@ -422,7 +424,7 @@ class SilhouetteTrack:
             if isinstance(getattr(self, f.name), Tensor)})
 
 
-def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, palm: Tensor
+def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, size: Tensor
             ) -> "SilhouetteTrack":
     """One track of B sequences from tracks of some of their rows ``(rows (b,), track)``;
     the stage times and event counts summed."""
@@ -440,7 +442,7 @@ def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, palm: Tensor
                 k for v in vs for k in v)}
         else:
             out[f.name] = vs[0]
-    out["palm_radius_px"] = palm
+    out["hand_size_px"] = size
     return SilhouetteTrack(**out)
 
 
@@ -822,8 +824,8 @@ class SilhouetteTracker:
         t0 = time.perf_counter()
         first = _Ready(self._workers.submit(masks[:, 0]).result(), 0.0)
         first.seconds = time.perf_counter() - t0
-        palm = self._palm_radii(masks)
-        sizes = [self._sizing(float(r)) for r in palm]  # (s, coarse grid scale) per sequence
+        size = self._hand_sizes(masks)
+        sizes = [self._sizing(float(r)) for r in size]  # (s, coarse grid scale) per sequence
         # sequences sized alike are tracked together, so that each one's result depends on its
         # own size alone, whatever else is in its batch
         groups: dict[tuple[float, float], list[int]] = {}
@@ -832,7 +834,7 @@ class SilhouetteTracker:
         if len(groups) == 1:
             (s, g), = groups
             tr = self._track_sized(masks, progress, initial, keep_cov, s, g, first)
-            return dataclasses.replace(tr, palm_radius_px=palm)
+            return dataclasses.replace(tr, hand_size_px=size)
         parts = []
         for i, ((s, g), rows) in enumerate(groups.items()):
             idx = torch.tensor(rows)
@@ -844,7 +846,7 @@ class SilhouetteTracker:
             feats = _Ready(first.feats[idx], first.seconds * len(rows) / B)
             parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g,
                                                  feats)))
-        return _gather(parts, B, palm)
+        return _gather(parts, B, size)
 
     def _track_sized(self, masks: Tensor, progress, initial: HypothesisSet | None,
                      keep_cov: bool, s: float, g: float, first: _Ready) -> SilhouetteTrack:
@@ -871,9 +873,9 @@ class SilhouetteTracker:
             filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
             resampled=full(s), coarse_grid_scale=full(g))
 
-    def _palm_radii(self, masks: Tensor) -> Tensor:
-        """(B,) float64 each sequence's palm radius (:func:`~torchhand.resample.palm_radius`)
-        on its first frame that shows something (of the first 8; NaN where none does)."""
+    def _hand_sizes(self, masks: Tensor) -> Tensor:
+        """(B,) float64 each sequence's hand size (:func:`~torchhand.resample.hand_size`) on
+        its first frame that shows something (of the first 8; NaN where none does)."""
         B, T = masks.shape[:2]
         radii = np.full(B, np.nan)
         if self.config.resample_beyond <= 1 and self.config.finer_grid_beyond <= 1:
@@ -882,7 +884,7 @@ class SilhouetteTracker:
             todo = np.flatnonzero(~np.isfinite(radii))
             if todo.size == 0:
                 break
-            radii[todo] = palm_radii(as_mask_batch(masks[torch.from_numpy(todo), t]))
+            radii[todo] = hand_sizes(as_mask_batch(masks[torch.from_numpy(todo), t]))
         return torch.from_numpy(radii)
 
     def _matcher_for(self, g: float) -> CoarseMatcher:
@@ -892,19 +894,19 @@ class SilhouetteTracker:
                 self.config.coarse, grid_scale=g))
         return self._matchers[g]
 
-    def _sizing(self, palm: float) -> tuple[float, float]:
-        """(s, g) for a hand of palm radius ``palm`` (px; NaN: not seen): the masks'
+    def _sizing(self, size: float) -> tuple[float, float]:
+        """(s, g) for a hand of size ``size`` (px; NaN: not seen): the masks'
         resampling factor and the coarse grid's scale (``PipelineConfig.resample_beyond``,
         ``finer_grid_beyond``). A finer grid's blocks span about as many of the hand's pixels
         as the configured ones at the tuned size (a whole number of pixels, at least one)."""
         cfg = self.config
         g = cfg.coarse.grid_scale
-        if self.model.camera.kind == "orthographic" or not math.isfinite(palm):
+        if self.model.camera.kind == "orthographic" or not math.isfinite(size):
             return 1.0, g
-        s = working_factor(np.array([[palm]]), cfg.working_palm_px, cfg.resample_beyond)[0]
+        s = working_factor(np.array([[size]]), cfg.working_size_px, cfg.resample_beyond)[0]
         if s == 1 and cfg.finer_grid_beyond > 1 \
-                and palm * cfg.finer_grid_beyond < cfg.working_palm_px:
-            g = max(1.0 / max(1, round(palm / (g * cfg.working_palm_px))), g)
+                and size * cfg.finer_grid_beyond < cfg.working_size_px:
+            g = max(1.0 / max(1, round(size / (g * cfg.working_size_px))), g)
         return s, g
 
     def close(self) -> None:

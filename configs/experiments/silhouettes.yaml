@@ -342,18 +342,18 @@ pipeline:
   adapt_thin_fingers_below: 0.0
   # frames of widths before adapt_thin_fingers_below may act (>= 1).
   adapt_thin_after_frames: 5
-  # the palm radius (px, the largest disc inside the silhouette) the pixel settings are tuned
-  # for: the silhouette experiment's median on its first frame (240x320 masks; its sequences'
-  # own span 14.3-31.3 px).
-  working_palm_px: 23.0
-  # a sequence whose first frame's palm radius is more than this many times working_palm_px
+  # the hand size (px, the square root of the silhouette's area) the pixel settings are tuned
+  # for: the silhouette experiment's median on its first frame (240x320 masks; its sequences
+  # span 54.7-92.3 px).
+  working_size_px: 70.0
+  # a sequence whose first frame's hand size is more than this many times working_size_px
   # is resampled down by a quarter-octave factor to about that size, its estimates mapped
   # back to the input's pixels; <= 1: never.
   resample_beyond: 1.5
-  # a sequence whose palm radius is less than working_palm_px over this keeps its masks, and
+  # a sequence whose hand size is less than working_size_px over this keeps its masks, and
   # its coarse stage takes a finer grid (blocks of about as many of the hand's pixels as at
   # the tuned size); <= 1: never.
-  finer_grid_beyond: 1.75
+  finer_grid_beyond: 1.5
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true
