@@ -446,16 +446,6 @@ def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, size: Tensor
     return SilhouetteTrack(**out)
 
 
-class _Ready:
-    """Features already extracted, as a pending extraction gives them."""
-
-    def __init__(self, feats: HandFeatures, seconds: float):
-        self.feats, self.seconds = feats, seconds
-
-    def result(self) -> HandFeatures:
-        return self.feats
-
-
 class SilhouetteTracker:
     """Tracks hands in silhouette sequences.
 
@@ -470,7 +460,7 @@ class SilhouetteTracker:
 
     def __init__(self, model: HandModel, config: PipelineConfig = PipelineConfig()):
         self.model, self.config = model, config
-        self.matcher = CoarseMatcher(model, config.coarse)  # this call's (see _coarse_grid)
+        self.matcher = CoarseMatcher(model, config.coarse)  # this call's (see _matcher_for)
         self._matchers = {config.coarse.grid_scale: self.matcher}
         self.filter = MultiHypothesisEKF(model, config.tracker)
         self.table = FingerTable(model)
@@ -819,11 +809,6 @@ class SilhouetteTracker:
                              f"{initial.mean.shape[0]}")
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
-        # the first frame's features at the input's size give each hand's size; where they
-        # are kept (no resampling) the tracking starts from them
-        t0 = time.perf_counter()
-        first = _Ready(self._workers.submit(masks[:, 0]).result(), 0.0)
-        first.seconds = time.perf_counter() - t0
         size = self._hand_sizes(masks)
         sizes = [self._sizing(float(r)) for r in size]  # (s, coarse grid scale) per sequence
         # sequences sized alike are tracked together, so that each one's result depends on its
@@ -833,7 +818,7 @@ class SilhouetteTracker:
             groups.setdefault(k, []).append(b)
         if len(groups) == 1:
             (s, g), = groups
-            tr = self._track_sized(masks, progress, initial, keep_cov, s, g, first)
+            tr = self._track_sized(masks, progress, initial, keep_cov, s, g)
             return dataclasses.replace(tr, hand_size_px=size)
         parts = []
         for i, ((s, g), rows) in enumerate(groups.items()):
@@ -843,20 +828,18 @@ class SilhouetteTracker:
                 if getattr(initial, f.name) is not None})
             part_progress = None if progress is None else (
                 lambda t, T, i=i: progress(i * T + t, len(groups) * T))
-            feats = _Ready(first.feats[idx], first.seconds * len(rows) / B)
-            parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g,
-                                                 feats)))
+            parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g)))
         return _gather(parts, B, size)
 
     def _track_sized(self, masks: Tensor, progress, initial: HypothesisSet | None,
-                     keep_cov: bool, s: float, g: float, first: _Ready) -> SilhouetteTrack:
+                     keep_cov: bool, s: float, g: float) -> SilhouetteTrack:
         """Tracks masks (B, T, H, W) resampled by ``s`` on a coarse grid of scale ``g``, the
         estimates mapped back to the input's pixels."""
         self.matcher = self._matcher_for(g)
         B = masks.shape[0]
         full = lambda v: torch.full((B,), v, dtype=torch.float64)  # noqa: E731
         if s == 1:
-            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0, first)
+            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0)
             return dataclasses.replace(tr, resampled=full(1.0), coarse_grid_scale=full(g))
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
@@ -864,8 +847,7 @@ class SilhouetteTracker:
                 mean=sc.to_working(initial.mean), cov=sc.cov_to_working(initial.cov),
                 bias_gain=None if initial.bias_gain is None else
                 sc.rows_to_working(initial.bias_gain))
-        tr = self._track(masks, self._workers, progress, initial, keep_cov, s, None)
-        tr.seconds["features"] = tr.seconds.get("features", 0.0) + first.seconds
+        tr = self._track(masks, self._workers, progress, initial, keep_cov, s)
         return dataclasses.replace(
             tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
             candidates=sc.to_input(tr.candidates),
@@ -877,15 +859,15 @@ class SilhouetteTracker:
         """(B,) float64 each sequence's hand size (:func:`~torchhand.resample.hand_size`) on
         its first frame that shows something (of the first 8; NaN where none does)."""
         B, T = masks.shape[:2]
-        radii = np.full(B, np.nan)
+        sizes = np.full(B, np.nan)
         if self.config.resample_beyond <= 1 and self.config.finer_grid_beyond <= 1:
-            return torch.from_numpy(radii)
+            return torch.from_numpy(sizes)
         for t in range(min(T, 8)):
-            todo = np.flatnonzero(~np.isfinite(radii))
+            todo = np.flatnonzero(~np.isfinite(sizes))
             if todo.size == 0:
                 break
-            radii[todo] = hand_sizes(as_mask_batch(masks[torch.from_numpy(todo), t]))
-        return torch.from_numpy(radii)
+            sizes[todo] = hand_sizes(as_mask_batch(masks[torch.from_numpy(todo), t]))
+        return torch.from_numpy(sizes)
 
     def _matcher_for(self, g: float) -> CoarseMatcher:
         """The coarse matcher on a grid of scale ``g`` (one per grid, kept)."""
@@ -922,9 +904,8 @@ class SilhouetteTracker:
         self.close()
 
     def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
-               keep_cov: bool, s: float, first: _Ready | None) -> SilhouetteTrack:
-        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels);
-        ``first``: the first frame's features where already extracted."""
+               keep_cov: bool, s: float) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)."""
         B, T = masks.shape[:2]
 
         def frame(t: int) -> Tensor:  # (B, H', W') frame t as the pipeline sees it
@@ -945,9 +926,7 @@ class SilhouetteTracker:
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
         now = frame(0)
-        pending = workers.submit(now) if first is None else first
-        if first is not None:
-            secs["features"] += first.seconds
+        pending = workers.submit(now)
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
         hs = self._with_bias_gain(hs)
         for t in range(T):
