@@ -11,7 +11,7 @@ import torch
 
 from torchhand.coarse.search import CoarseConfig
 from torchhand.model import load_model
-from torchhand.resample import StateScaling, hand_size, resample_masks, working_factor
+from torchhand.resample import StateScaling, hand_size, resample_factors, resample_masks
 from torchhand.synth import Motion, render_masks, synthesize_motion
 from torchhand.track import PipelineConfig, SilhouetteTracker
 from torchhand.tracker import initial_belief
@@ -62,20 +62,14 @@ def test_covariance_map_is_the_jacobian_sandwich(model):
     torch.testing.assert_close(sc.rows_to_working(M), J @ M, rtol=1e-12, atol=1e-12)
 
 
-def test_working_factor_rule():
-    assert working_factor(np.array([[22.0], [30.0], [15.0]]), 22.0, 1.5) == (1.0, 22.0)
-    assert working_factor(np.array([[8.0]]), 22.0, 1.5) == (1.0, 8.0)  # small: never up
-    s, r = working_factor(np.array([[44.0], [np.nan], [46.0], [0.0]]), 22.0, 1.5)
-    assert s == 0.5 and r == 45.0  # NaN and 0 (nothing seen) are not counted
-    s, _ = working_factor(np.array([[22.0 * 1.6]]), 22.0, 1.5)
-    assert s == 2 ** -0.75  # 1/1.6 rounded to a quarter-octave (1/1.68)
-    s, _ = working_factor(np.array([[22.0 * 1.52]]), 22.0, 1.5)
-    assert s == 2 ** -0.5  # 1/1.52 -> 2^-0.5, the nearest quarter-octave
-    s, _ = working_factor(np.array([[22.0 * 1.05]]), 22.0, 1.02)
-    assert s == 2 ** -0.25  # beyond the band, never rounded back to 1
-    assert working_factor(np.array([[80.0]]), 22.0, 0.0) == (1.0, 80.0)  # never
-    s, r = working_factor(np.full((3, 2), np.nan), 22.0, 1.5)
-    assert s == 1.0 and np.isnan(r)
+def test_resample_factor_rule():
+    f = resample_factors(np.array([22.0, 30.0, 15.0, 8.0, np.nan, 44.0, 22 * 1.6, 22 * 1.52]),
+                         22.0, 1.5)
+    # within the band, small (never up), not seen: 1; 1/1.6 -> 2^-0.75, 1/1.52 -> 2^-0.5
+    assert f.tolist() == [1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 2 ** -0.75, 2 ** -0.5]
+    assert (resample_factors(np.array([80.0]), 22.0, 0.0) == 1).all()  # never
+    # beyond the band, never rounded back to 1
+    assert resample_factors(np.array([22.0 * 1.05]), 22.0, 1.02).tolist() == [2 ** -0.25]
 
 
 def test_hand_size_of_a_disc_with_a_hole_and_a_blob():

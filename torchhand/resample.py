@@ -27,7 +27,7 @@ from torch import Tensor
 
 from .model.layout import ParameterLayout
 
-__all__ = ["hand_size", "hand_sizes", "working_factor", "resample_masks", "StateScaling"]
+__all__ = ["hand_size", "hand_sizes", "resample_factors", "resample_masks", "StateScaling"]
 
 
 def hand_size(mask: np.ndarray) -> float:
@@ -47,32 +47,17 @@ def hand_sizes(masks: np.ndarray) -> np.ndarray:
     return np.array([hand_size(m) for m in masks], dtype=np.float64).reshape(len(masks))
 
 
-def working_factor(sizes: np.ndarray, tuned_px: float, beyond: float) -> tuple[float, float]:
-    """The resampling factor of hands of the given sizes, and the size it is based on.
-
-    Args:
-        sizes: (B, F) :func:`hand_size` of F frames of B sequences (NaN: nothing seen). A
-            sequence's size is the median of its finite ones, several sequences' the median
-            over them.
-        tuned_px: the size the pixel settings are tuned for.
-        beyond: resample where the measured size is more than this many times ``tuned_px``
-            (<= 1: never).
-
-    Returns:
-        (s, measured): s = 1 up to ``beyond`` times ``tuned_px``, where nothing is seen, or
-        where ``beyond <= 1``; else ``tuned_px / measured`` rounded to a quarter-octave
-        (< 1). ``measured`` is NaN where nothing is seen.
-    """
-    sizes = np.asarray(sizes, dtype=np.float64).reshape(len(sizes), -1)
-    sizes = np.where(sizes > 0, sizes, np.nan)
-    seen = np.isfinite(sizes).any(1)
-    if not seen.any():
-        return 1.0, math.nan
-    measured = float(np.median(np.nanmedian(sizes[seen], axis=1)))
-    ratio = tuned_px / measured
-    if beyond <= 1 or ratio >= 1 / beyond:
-        return 1.0, measured
-    return min(2.0 ** (round(4 * math.log2(ratio)) / 4), 2 ** -0.25), measured
+def resample_factors(sizes: np.ndarray, tuned_px: float, beyond: float) -> np.ndarray:
+    """(B,) resampling factors of hands of (B,) :func:`hand_size` ``sizes`` (NaN: nothing
+    seen): 1 up to ``beyond`` times ``tuned_px``, where nothing is seen, or where ``beyond
+    <= 1``; beyond, ``tuned_px / size`` rounded to a quarter-octave (and under 1)."""
+    sizes = np.asarray(sizes, dtype=np.float64)
+    if beyond <= 1:
+        return np.ones_like(sizes)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = tuned_px / sizes
+        s = np.minimum(2.0 ** (np.round(4 * np.log2(ratio)) / 4), 2 ** -0.25)
+        return np.where(ratio < 1 / beyond, s, 1.0)  # NaN compares False: 1
 
 
 def resample_masks(masks: np.ndarray, s: float) -> np.ndarray:

@@ -40,7 +40,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
-from .resample import StateScaling, hand_sizes, resample_masks, working_factor
+from .resample import StateScaling, hand_sizes, resample_factors, resample_masks
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
 from .tracker.outline_update import outline_update
@@ -810,11 +810,11 @@ class SilhouetteTracker:
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
         size = self._hand_sizes(masks)
-        sizes = [self._sizing(float(r)) for r in size]  # (s, coarse grid scale) per sequence
+        factor, grid = self._sizing(size.numpy())
         # sequences sized alike are tracked together, so that each one's result depends on its
         # own size alone, whatever else is in its batch
         groups: dict[tuple[float, float], list[int]] = {}
-        for b, k in enumerate(sizes):
+        for b, k in enumerate(zip(factor.tolist(), grid.tolist())):
             groups.setdefault(k, []).append(b)
         if len(groups) == 1:
             (s, g), = groups
@@ -876,20 +876,21 @@ class SilhouetteTracker:
                 self.config.coarse, grid_scale=g))
         return self._matchers[g]
 
-    def _sizing(self, size: float) -> tuple[float, float]:
-        """(s, g) for a hand of size ``size`` (px; NaN: not seen): the masks'
-        resampling factor and the coarse grid's scale (``PipelineConfig.resample_beyond``,
+    def _sizing(self, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s (B,), g (B,)) for hands of sizes (B,) (px; NaN: not seen): the masks'
+        resampling factors and the coarse grid's scales (``PipelineConfig.resample_beyond``,
         ``finer_grid_beyond``). A finer grid's blocks span about as many of the hand's pixels
         as the configured ones at the tuned size (a whole number of pixels, at least one)."""
         cfg = self.config
-        g = cfg.coarse.grid_scale
-        if self.model.camera.kind == "orthographic" or not math.isfinite(size):
-            return 1.0, g
-        s = working_factor(np.array([[size]]), cfg.working_size_px, cfg.resample_beyond)[0]
-        if s == 1 and cfg.finer_grid_beyond > 1 \
-                and size * cfg.finer_grid_beyond < cfg.working_size_px:
-            g = max(1.0 / max(1, round(size / (g * cfg.working_size_px))), g)
-        return s, g
+        g0, tuned = cfg.coarse.grid_scale, cfg.working_size_px
+        if self.model.camera.kind == "orthographic":
+            return np.ones_like(size), np.full_like(size, g0)
+        s = resample_factors(size, tuned, cfg.resample_beyond)
+        with np.errstate(invalid="ignore"):
+            small = (s == 1) & (size * cfg.finer_grid_beyond < tuned) \
+                if cfg.finer_grid_beyond > 1 else np.zeros(size.shape, bool)
+            block = np.maximum(1, np.round(np.nan_to_num(size) / (g0 * tuned)))
+        return s, np.where(small, np.maximum(1 / block, g0), g0)
 
     def close(self) -> None:
         """Stops the feature worker processes (also done at exit)."""
