@@ -3,6 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
+        [--image-scale R]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -53,6 +54,9 @@ def main(argv=None) -> int:
                     help="with --tapered: finger radius change from base to tip (%(default)s)")
     ap.add_argument("--forearm", type=float, default=0.0,
                     help="with --tapered: a forearm this many palm heights long (%(default)s)")
+    ap.add_argument("--image-scale", type=float, default=1.0, metavar="R",
+                    help="masks R times the size, the hand with them (%(default)s): hands of "
+                         "other sizes in pixels")
     ap.add_argument("--thickness", type=float, default=1.0,
                     help="with --tapered: finger radii as a multiple of the model's "
                          "(%(default)s)")
@@ -68,8 +72,12 @@ def main(argv=None) -> int:
     except ValueError as err:
         ap.error(str(err))
     torch.set_num_threads(a.threads)
-    exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
-                               seed=a.seed, flexion_fraction=a.flexion_fraction, look=look)
+    try:
+        exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
+                                   seed=a.seed, flexion_fraction=a.flexion_fraction, look=look,
+                                   image_scale=a.image_scale)
+    except ValueError as err:
+        ap.error(str(err))
 
     def progress(msg: str):
         t, T = (int(v) for v in msg.split("frame ")[1].split("/"))

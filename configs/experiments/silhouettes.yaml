@@ -23,6 +23,10 @@ yaw_deg: 45.0
 # weak-perspective scale |q|² of the synthetic hand.
 scale: 0.8
 
+# the image and the hand scaled together by this: masks height*R x width*R, the hand's image
+# scale, wrist and drift x R (hands of other sizes in pixels).
+image_scale: 1.0
+
 # frames per sequence in which one finger is hidden.
 hidden_frames: 3
 

@@ -45,3 +45,26 @@ def test_a_tracks_sequences_are_sliced_in_every_field():
     for name in ("mean", "std", "filter_std", "cov", "candidates", "n_live", "fingers_seen"):
         assert torch.equal(getattr(sub, name), getattr(track, name)[1:3]), name
     assert sub.seconds == track.seconds
+
+
+def test_image_scale_scales_the_scene_with_the_image():
+    """``image_scale`` R: the hand's image scale, wrist and drift × R, the masks R times the
+    size, so the tracker sees a larger hand and resamples it (R = 1: the scene as before)."""
+    import dataclasses
+
+    import pytest
+
+    from torchhand.experiments.silhouettes import experiment_motion
+
+    base = experiment_motion(SilhouetteExperiment())
+    assert (base.scale, base.wrist, base.wrist_drift_px) == (0.8, (160.0, 215.0), 10.0)
+    two = experiment_motion(SilhouetteExperiment(image_scale=2.0))
+    assert two == dataclasses.replace(base, scale=1.6, wrist=(320.0, 430.0),
+                                      wrist_drift_px=20.0)
+    with pytest.raises(ValueError, match="image_scale"):
+        SilhouetteExperiment(image_scale=0.0)
+    exp = SilhouetteExperiment(seeds=1, frames=2, hidden_frames=0, models=("two_finger",),
+                               pipeline=SMALL, image_scale=2.0)
+    res = run_silhouette_experiment(exp)
+    assert res["settings"]["image_scale"] == 2.0
+    assert all(0 <= m["r13_abs_err_median_px"] < float("inf") for m in res["two_finger"].values())

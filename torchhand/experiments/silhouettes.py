@@ -68,6 +68,10 @@ class SilhouetteExperiment:
     width: int = 320
     yaw_deg: float = 45.0
     scale: float = 0.8
+    image_scale: float = 1.0
+    """the image and the hand scaled together by this: masks ``height·R × width·R``, the
+    hand's image scale, wrist and drift × R (hands of other sizes in pixels; see
+    ``PipelineConfig.resample_beyond`` and ``finer_grid_beyond``)."""
     hidden_frames: int = 3
     flexion_fraction: float = 1 / 3
     """each flexion joint sweeps from straight over this fraction of its range (0-30° of
@@ -80,6 +84,12 @@ class SilhouetteExperiment:
     forearm (:func:`~torchhand.synth.render_tapered_masks`), a hand the tracker's primitives
     do not match."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+
+    def __post_init__(self):
+        if isinstance(self.image_scale, bool) or not isinstance(self.image_scale, (int, float)) \
+                or not 0 < self.image_scale < math.inf:
+            raise ValueError(f"SilhouetteExperiment.image_scale: expected a number > 0, got "
+                             f"{self.image_scale!r}")
 
 
 def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
@@ -132,7 +142,9 @@ def experiment_motion(exp: SilhouetteExperiment) -> Motion:
     yaw = torch.tensor([0.0, math.radians(exp.yaw_deg), 0.0], dtype=torch.float64)
     base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
                     axis_angle_to_quat(yaw))
-    return Motion(scale=exp.scale, base_quat=tuple(base.tolist()), wrist=(160.0, 215.0),
+    R = exp.image_scale
+    return Motion(scale=exp.scale * R, base_quat=tuple(base.tolist()),
+                  wrist=(160.0 * R, 215.0 * R), wrist_drift_px=10.0 * R,
                   flexion_fraction=exp.flexion_fraction)
 
 
@@ -140,6 +152,7 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
                               progress=None) -> dict:
     out: dict = {}
     timing: dict = {}
+    H, W = round(exp.height * exp.image_scale), round(exp.width * exp.image_scale)
     for mi, name in enumerate(exp.models):
         model = load_model(name)
         users = users_for(model)
@@ -151,9 +164,9 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         hide = pick_occlusions(B, exp.frames, len(model.spec.fingers),
                                per_sequence=exp.hidden_frames, seed=exp.seed + 1)
         if exp.look is None:
-            masks = render_masks(model, x, exp.height, exp.width, seed=exp.seed + 2, hide=hide)
+            masks = render_masks(model, x, H, W, seed=exp.seed + 2, hide=hide)
         else:
-            masks = render_tapered_masks(model, x, exp.height, exp.width, seed=exp.seed + 2,
+            masks = render_tapered_masks(model, x, H, W, seed=exp.seed + 2,
                                          hide=hide, look=exp.look)
         tracker = SilhouetteTracker(model, exp.pipeline)
         t0 = time.perf_counter()
