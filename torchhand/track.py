@@ -813,21 +813,18 @@ class SilhouetteTracker:
         factor, grid = self._sizing(size.numpy())
         # sequences sized alike are tracked together, so that each one's result depends on its
         # own size alone, whatever else is in its batch
-        groups: dict[tuple[float, float], list[int]] = {}
-        for b, k in enumerate(zip(factor.tolist(), grid.tolist())):
-            groups.setdefault(k, []).append(b)
-        if len(groups) == 1:
-            (s, g), = groups
-            tr = self._track_sized(masks, progress, initial, keep_cov, s, g)
+        keys, which = np.unique(np.stack([factor, grid], 1), axis=0, return_inverse=True)
+        if len(keys) == 1:
+            tr = self._track_sized(masks, progress, initial, keep_cov, *keys[0].tolist())
             return dataclasses.replace(tr, hand_size_px=size)
         parts = []
-        for i, ((s, g), rows) in enumerate(groups.items()):
-            idx = torch.tensor(rows)
+        for i, (s, g) in enumerate(keys.tolist()):
+            idx = torch.from_numpy(np.flatnonzero(which.reshape(-1) == i))
             sub = None if initial is None else initial.replace(**{
                 f.name: getattr(initial, f.name)[idx] for f in dataclasses.fields(initial)
                 if getattr(initial, f.name) is not None})
             part_progress = None if progress is None else (
-                lambda t, T, i=i: progress(i * T + t, len(groups) * T))
+                lambda t, T, i=i: progress(i * T + t, len(keys) * T))
             parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g)))
         return _gather(parts, B, size)
 

@@ -144,7 +144,7 @@ def experiment_motion(exp: SilhouetteExperiment) -> Motion:
                     axis_angle_to_quat(yaw))
     R = exp.image_scale
     return Motion(scale=exp.scale * R, base_quat=tuple(base.tolist()),
-                  wrist=(160.0 * R, 215.0 * R), wrist_drift_px=10.0 * R,
+                  wrist=(160.0 * R, 215.0 * R), wrist_drift_px=Motion.wrist_drift_px * R,
                   flexion_fraction=exp.flexion_fraction)
 
 
