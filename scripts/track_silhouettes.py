@@ -3,7 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
-        [--image-scale R]
+        [--image-scale R] [--yaw DEG]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -57,6 +57,10 @@ def main(argv=None) -> int:
     ap.add_argument("--image-scale", type=float, default=1.0, metavar="R",
                     help="masks R times the size, the hand with them (%(default)s): hands of "
                          "other sizes in pixels")
+    ap.add_argument("--yaw", type=float, default=45.0, metavar="DEG",
+                    help="the palm turned this much about the finger direction (%(default)s: a "
+                         "three-quarter view; 0 faces the camera, where flexion shows only as "
+                         "foreshortening)")
     ap.add_argument("--thickness", type=float, default=1.0,
                     help="with --tapered: finger radii as a multiple of the model's "
                          "(%(default)s)")
@@ -75,7 +79,7 @@ def main(argv=None) -> int:
     try:
         exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
                                    seed=a.seed, flexion_fraction=a.flexion_fraction, look=look,
-                                   image_scale=a.image_scale)
+                                   image_scale=a.image_scale, yaw_deg=a.yaw)
     except ValueError as err:
         ap.error(str(err))
 

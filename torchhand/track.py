@@ -30,6 +30,7 @@ from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
 from .coarse.correspondence import (FingerTable, ObservationConfig, SilhouetteObservations,
                                     scale_of_median)
 from .coarse.proposals import FingerProposals
+from .coarse.spread import candidate_spread
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             joint_distance, merge, palm_turns, subset_target)
 from .core import check_shape
@@ -141,6 +142,13 @@ class PipelineConfig:
     shape and shrinks both its covariance and that sensitivity (-20 / -6 px per unit at
     0.7×), and the truncation of the reported belief takes most of the added spread back
     (own masks: r13 σ 3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
+    candidate_spread: bool = True
+    """the reported covariance adds the kept coarse candidates' spread about the estimate
+    (:mod:`torchhand.coarse.spread`: each candidate weighted by the coarse stage's own
+    likelihood ``exp(-E / coarse.temperature)``, on t, q and the joint angles): where a
+    silhouette fits several poses about equally well, the filter's local covariance does not
+    see the others. The estimate is the same either way, bit for bit (``filter_std`` stays
+    the filter's own). MEASURED"""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""
@@ -370,7 +378,8 @@ class PipelineConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
                                  f"{v!r}")
-        for name in ("adapt_finger_thickness", "track_carry", "track_keep_mirror",
+        for name in ("adapt_finger_thickness", "candidate_spread", "track_carry",
+                     "track_keep_mirror",
                      "track_keep_predictions", "track_refine_prior"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PipelineConfig.{name}: expected true or false, got "
@@ -416,6 +425,8 @@ class SilhouetteTrack:
     # px; NaN: not seen) that factor and the coarse grid were chosen from
     coarse_grid_scale: Tensor | None = None  # (B,) the coarse grid's pixels per (resampled)
     # image pixel: finer than CoarseConfig.grid_scale for small hands
+    candidate_energy: Tensor | None = None  # (B, T, K) each kept candidate's silhouette
+    # energy (inf in a slot no candidate fills), in the order of ``candidates``
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -468,6 +479,10 @@ class SilhouetteTracker:
         self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
                           if config.proposal_configs else None)
         self.symmetry = mirror_symmetry(model) if config.track_keep_mirror else None
+        # the pose entries a candidate's silhouette tests (t, q, joint angles), and the
+        # labellings the candidates' spread is taken in
+        self._fit_pose = slice(model.layout.t.start, model.layout.theta.stop)
+        self._labels = mirror_symmetry(model) if config.candidate_spread else None
         self._workers: FeatureWorkers | None = None
         self._sd_workspace: Tensor | None = None  # the signed-distance maps' buffer
 
@@ -916,7 +931,8 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov", "own", "fscale", "wratio")}
+                               "fingers", "cov", "own", "fscale", "wratio",
+                               "cenergy")}
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
         thin = torch.zeros(B, dtype=torch.bool)  # sequences adapting (adapt_thin_fingers_below)
@@ -1017,6 +1033,10 @@ class SilhouetteTracker:
                 M_b = hs.bias_gain[ar, bi]
                 c_b = self.filter.ekf.reported(hs.mean[ar, bi], persistent_cov(
                     hs.cov[ar, bi], M_b, self._repeating_variances(M_b)))[1]
+            if cfg.candidate_spread:  # the candidates that fit about as well (coarse/spread)
+                c_b = c_b + candidate_spread(m_b, res.x, res.energy, cfg.coarse.temperature,
+                                             self._fit_pose, self.model.layout.theta,
+                                             self._labels)
             carried = (res.x, hs.mean[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
@@ -1027,6 +1047,7 @@ class SilhouetteTracker:
             out["rej"].append(info["rejected"])
             out["cand"].append(res.x)
             out["energy"].append(res.energy[:, 0])
+            out["cenergy"].append(res.energy)
             out["rows"].append(torch.isfinite(sobs.y).sum(-1))
             out["fingers"].append((sobs.match >= 0).sum(-1))
             if progress:
@@ -1037,5 +1058,5 @@ class SilhouetteTracker:
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
                                st("cov") if keep_cov else None, st("own"), st("fscale"),
-                               st("wratio"))
+                               st("wratio"), candidate_energy=st("cenergy"))
 

@@ -410,7 +410,8 @@ def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, 
     _, masks = clip
     base = replace(_small_config(), dtype="float64")
     base = replace(base, tracker=replace(base.tracker, report_truncated=False),
-                   persistent_outline_px=0.0, finger_thickness_std=0.0)
+                   persistent_outline_px=0.0, finger_thickness_std=0.0,
+                   candidate_spread=False)
     m = torch.from_numpy(masks[:, :3])
     own = SilhouetteTracker(model, base).track(m, keep_cov=True)
     wide = SilhouetteTracker(model, replace(base, **{field: value}))
@@ -793,10 +794,13 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     ranges allow: link lengths end past theirs): within the row's own 3σ. (A bound of 1
     in state units, as this test had, let angles stray by up to a radian.) The reported
     estimate (``report_truncated``, the pipeline's default) is that belief truncated, and its
-    covariance the one with the repeating outline errors' part truncated; all are taken from
+    covariance the one with the repeating outline errors' part truncated, plus the kept
+    candidates' spread; all are taken from
     one run, since two runs differ in the last bits (BLAS) and a tracker's discrete
     choices can grow that."""
+    from torchhand.coarse.spread import candidate_spread
     from torchhand.filter import truncate
+    from torchhand.model.symmetry import mirror_symmetry
 
     model = load_model(name)
     masks = torch.from_numpy(np.stack([_foreign_masks(4, s) for s in (0, 1)]))
@@ -839,7 +843,15 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     torch.testing.assert_close(rep_m, m, rtol=1e-5, atol=1e-4)
     torch.testing.assert_close(rep_c, c, rtol=1e-5, atol=1e-4)
     assert torch.equal(rep.mean.reshape(-1, n), rep_m)
-    assert torch.equal(rep.cov.reshape(-1, n, n), rep_c)
+    # plus the kept candidates' spread about the estimate (candidate_spread; tested alone in
+    # test_candidate_spread.py)
+    assert cfg.candidate_spread
+    L = model.layout
+    K = rep.candidates.shape[2]
+    spread = candidate_spread(rep_m, rep.candidates.reshape(-1, K, n),
+                              rep.candidate_energy.reshape(-1, K), cfg.coarse.temperature,
+                              slice(L.t.start, L.theta.stop), L.theta, mirror_symmetry(model))
+    torch.testing.assert_close(rep.cov.reshape(-1, n, n), rep_c + spread, rtol=1e-6, atol=1e-6)
     v_rep = model.constraints.violation(rep_m.double().numpy())
     assert v_rep.max() < 1e-3  # the report is inside the constraints
     if name == "five_finger":  # here the update's estimate leaves them (two_finger: seldom)

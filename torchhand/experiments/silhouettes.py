@@ -22,6 +22,8 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
     ``r13_coverage_2sigma``    fraction of seeds with the true r13 within ±2σ there;
                                ``r13_coverage_2sigma_filter`` with the filter's own σ
                                (without ``persistent_outline_px``'s part);
+    ``joint_coverage_2sigma``  fraction of joint angles within ±2σ of the truth, frames
+                               20..T (``_filter``: with the filter's own σ);
     ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
                                candidates, within 10° on every joint (in the sequence's
                                labelling); ``candidate_recall_either_labelling`` where a
@@ -116,6 +118,10 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
     own = getattr(track, "filter_std", None)
     own = track.std if own is None else own
+    # joint angles within ±2σ over frames 20..T, in the sequence's labelling
+    e_j = err[:, first:].abs()
+    cover = e_j <= 2 * track.std[:, first:, L.theta]
+    cover_own = e_j <= 2 * own[:, first:, L.theta]
     cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
@@ -127,6 +133,8 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
             "r13_coverage_2sigma_filter": float((e13 <= 2 * own[:, -1, i13]).double().mean()),
+            "joint_coverage_2sigma": float(cover.double().mean()),
+            "joint_coverage_2sigma_filter": float(cover_own.double().mean()),
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
