@@ -30,7 +30,7 @@ from .coarse.candidates import (SearchPrior, initial_candidates, pose_index,
 from .coarse.correspondence import (FingerTable, ObservationConfig, SilhouetteObservations,
                                     scale_of_median)
 from .coarse.proposals import FingerProposals
-from .coarse.spread import candidate_spread
+from .coarse.spread import candidate_spread, cover
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             joint_distance, merge, palm_turns, subset_target)
 from .core import check_shape
@@ -1034,9 +1034,10 @@ class SilhouetteTracker:
                 c_b = self.filter.ekf.reported(hs.mean[ar, bi], persistent_cov(
                     hs.cov[ar, bi], M_b, self._repeating_variances(M_b)))[1]
             if cfg.candidate_spread:  # the candidates that fit about as well (coarse/spread)
-                c_b = c_b + candidate_spread(m_b, res.x, res.energy, cfg.coarse.temperature,
-                                             self._fit_pose, self.model.layout.theta,
-                                             self._labels)
+                c_b = cover(c_b, candidate_spread(m_b, res.x, res.energy,
+                                                  cfg.coarse.temperature, self._fit_pose,
+                                                  self.model.layout.theta, self._labels),
+                            self._fit_pose)
             carried = (res.x, hs.mean[ar, bi])
             out["mean"].append(m_b)
             out["std"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from torchhand.coarse.search import CoarseConfig
-from torchhand.coarse.spread import candidate_spread
+from torchhand.coarse.spread import candidate_spread, cover
 from torchhand.model.symmetry import mirror_symmetry
 from torchhand.synth import Motion, render_masks, synthesize_motion
 from torchhand.track import PipelineConfig, SilhouetteTracker
@@ -107,7 +107,7 @@ def test_identical_candidates_far_worse_ones_and_the_temperature(model):
 
 def test_the_tracker_reports_the_filter_covariance_plus_the_spread(model):
     """With ``candidate_spread`` every estimate is the same bit for bit; the reported
-    covariance is the one without plus the spread of the reported candidates (their
+    covariance is the one without, covering the spread of the reported candidates (their
     energies out as ``candidate_energy``) about the reported estimate; shape σ unchanged."""
     g = torch.Generator().manual_seed(3)
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 3, g,
@@ -128,7 +128,39 @@ def test_the_tracker_reports_the_filter_covariance_plus_the_spread(model):
     spread = candidate_spread(on.mean.reshape(B * T, n), on.candidates.reshape(B * T, K, n),
                               on.candidate_energy.reshape(B * T, K), cfg.coarse.temperature,
                               slice(L.t.start, L.theta.stop), L.theta, mirror_symmetry(model))
-    torch.testing.assert_close(on.cov, off.cov + spread.reshape(B, T, n, n), rtol=1e-12,
-                               atol=1e-12)
+    want = cover(off.cov.reshape(B * T, n, n), spread, slice(L.t.start, L.theta.stop))
+    torch.testing.assert_close(on.cov, want.reshape(B, T, n, n), rtol=1e-12, atol=1e-12)
     assert torch.equal(on.std[..., L.shape], off.std[..., L.shape])
     assert (on.std[..., L.theta] > off.std[..., L.theta]).any()
+
+
+def test_cover_is_at_least_either():
+    """``cover(P, S)`` = P + [S - P]₊ on the block (NumPy eigh in float64 as the reference):
+    P where S is 0, S where P is 0 there, ⪰ both, its diagonal at least the larger of
+    theirs; untouched outside the block."""
+    g = torch.Generator().manual_seed(1)
+    B, n, rows = 5, 9, slice(1, 7)
+    A = torch.randn(B, n, n, generator=g, dtype=F64)
+    P = A @ A.transpose(-1, -2) + 0.1 * torch.eye(n, dtype=F64)
+    C = torch.randn(B, 6, 3, generator=g, dtype=F64)
+    S = torch.zeros(B, n, n, dtype=F64)
+    S[:, rows, rows] = 2 * C @ C.transpose(-1, -2)  # rank 3: above P in some directions only
+    got = cover(P, S, rows)
+    for b in range(B):
+        p, s_ = P[b, rows, rows].numpy(), S[b, rows, rows].numpy()
+        lam, V = np.linalg.eigh(s_ - p)
+        np.testing.assert_allclose(got[b, rows, rows].numpy(),
+                                   p + (V * np.maximum(lam, 0)) @ V.T, rtol=1e-10, atol=1e-12)
+    outside = torch.ones(n, n, dtype=torch.bool)
+    outside[rows, rows] = False
+    assert torch.equal(got[:, outside], P[:, outside])
+    eig = lambda M: torch.linalg.eigvalsh(M[:, rows, rows])  # noqa: E731
+    assert (eig(got - P) > -1e-10).all() and (eig(got - S) > -1e-10).all()
+    d = got.diagonal(dim1=-2, dim2=-1)
+    assert (d >= torch.maximum(P, S).diagonal(dim1=-2, dim2=-1) - 1e-10).all()
+    torch.testing.assert_close(cover(P, torch.zeros_like(S), rows), P,
+                               rtol=0, atol=1e-12)  # no spread: the filter's own
+    Z = P.clone()
+    Z[:, rows, rows] = 0
+    torch.testing.assert_close(cover(Z, S, rows)[:, rows, rows], S[:, rows, rows], rtol=0,
+                               atol=1e-10)

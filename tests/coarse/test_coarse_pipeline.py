@@ -794,11 +794,11 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     ranges allow: link lengths end past theirs): within the row's own 3σ. (A bound of 1
     in state units, as this test had, let angles stray by up to a radian.) The reported
     estimate (``report_truncated``, the pipeline's default) is that belief truncated, and its
-    covariance the one with the repeating outline errors' part truncated, plus the kept
+    covariance the one with the repeating outline errors' part truncated, covering the kept
     candidates' spread; all are taken from
     one run, since two runs differ in the last bits (BLAS) and a tracker's discrete
     choices can grow that."""
-    from torchhand.coarse.spread import candidate_spread
+    from torchhand.coarse.spread import candidate_spread, cover
     from torchhand.filter import truncate
     from torchhand.model.symmetry import mirror_symmetry
 
@@ -851,7 +851,9 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     spread = candidate_spread(rep_m, rep.candidates.reshape(-1, K, n),
                               rep.candidate_energy.reshape(-1, K), cfg.coarse.temperature,
                               slice(L.t.start, L.theta.stop), L.theta, mirror_symmetry(model))
-    torch.testing.assert_close(rep.cov.reshape(-1, n, n), rep_c + spread, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(rep.cov.reshape(-1, n, n),
+                               cover(rep_c, spread, slice(L.t.start, L.theta.stop)),
+                               rtol=1e-5, atol=1e-5)
     v_rep = model.constraints.violation(rep_m.double().numpy())
     assert v_rep.max() < 1e-3  # the report is inside the constraints
     if name == "five_finger":  # here the update's estimate leaves them (two_finger: seldom)

@@ -1,19 +1,26 @@
 """How far the poses that fit a silhouette about as well lie from the estimate.
 
-The filter's covariance is local: it is the curvature of the outline's fit about the one pose
+The filter's covariance ``P`` is local: the curvature of the outline's fit about the one pose
 the filter follows. Where a silhouette fits several poses about equally well (a finger flexed
 in depth only shortens; a palm seen edge-on), the coarse stage keeps candidates along that
-flat valley, and the estimate can be anywhere in it. Read as a mixture, each kept candidate
-``c_k`` weighted by the coarse stage's own likelihood ``w_k ∝ exp(-E_k / temperature)`` and
-spread about it as the filter's covariance ``P``, its second moment about the estimate ``μ``
-is::
+flat valley, and the estimate can be anywhere in it. Each kept candidate ``c_k`` weighted by
+the coarse stage's own likelihood ``w_k ∝ exp(-E_k / temperature)``, their second moment
+about the estimate ``μ`` is::
 
-    Σ_k w_k (P + d_k d_kᵀ) = P + S,    S = Σ_k w_k d_k d_kᵀ,    d_k = c_k - μ
+    S = Σ_k w_k d_k d_kᵀ,    d_k = c_k - μ
 
 on the pose entries (the candidates carry the prediction's shape, which they do not test).
 Where the model has an image symmetry (two labellings of the fingers give one silhouette,
 :mod:`torchhand.model.symmetry`), each candidate is taken in the labelling nearer the
 estimate: the spread is about where the hand is, not which finger is which.
+
+Both ``P`` and ``S`` see part of the uncertainty, and they overlap: candidates near the
+estimate spread as ``P`` does. :func:`cover` reports ``P + [S - P]₊`` (the positive part of
+the difference), a covariance at least as large as either in every direction (and equal to
+``P`` where no candidate lies outside it). Measured in the silhouette experiment (25 seeds per user, joint angles within
+±2σ, frames 20-55): the sum ``P + S`` over-covers in the three-quarter view (0.989 where the
+filter's alone gives 0.930), the larger of the two per entry under-covers facing the camera
+(0.937; the sum 0.961, the filter's 0.834).
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from torch import Tensor
 
 from ..core import wrap_angle
 
-__all__ = ["candidate_spread"]
+__all__ = ["candidate_spread", "cover"]
 
 
 def candidate_spread(mean: Tensor, candidates: Tensor, energy: Tensor, temperature: float,
@@ -64,4 +71,23 @@ def candidate_spread(mean: Tensor, candidates: Tensor, energy: Tensor, temperatu
     dp = d[..., pose]  # (B, K, p)
     out = mean.new_zeros(B, n, n)
     out[:, pose, pose] = torch.einsum("bk,bki,bkj->bij", w, dp, dp)
+    return out
+
+
+def cover(cov: Tensor, spread: Tensor, rows: slice) -> Tensor:
+    """``cov + [spread - cov]₊`` on the block ``rows`` × ``rows`` (see the module): at least
+    ``cov`` and at least ``spread`` there in the Löwner order, ``cov`` elsewhere.
+
+    Args:
+        cov: (B, n, n) the filter's covariance.
+        spread: (B, n, n) :func:`candidate_spread` (zero outside ``rows``).
+
+    Returns:
+        (B, n, n) symmetric.
+    """
+    P = cov[:, rows, rows]
+    D = spread[:, rows, rows].to(P) - P
+    lam, V = torch.linalg.eigh(0.5 * (D + D.transpose(-1, -2)))
+    out = cov.clone()
+    out[:, rows, rows] = P + (V * lam.clamp(min=0)[..., None, :]) @ V.transpose(-1, -2)
     return out
