@@ -387,7 +387,8 @@ def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
 
     _, masks = clip
     base = replace(_small_config(), dtype="float64")  # the filter's own belief, untruncated
-    base = replace(base, tracker=replace(base.tracker, report_truncated=False))
+    base = replace(base, tracker=replace(base.tracker, report_truncated=False),
+                   candidate_spread=False)
     m = torch.from_numpy(masks[:2, :1])
     one = SilhouetteTracker(model, base).track(m, keep_cov=True)
     four = SilhouetteTracker(model, replace(base, contour_cov_factor=4.0)).track(m, keep_cov=True)
