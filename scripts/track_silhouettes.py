@@ -3,7 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
-        [--image-scale R] [--yaw DEG]
+        [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -62,6 +62,10 @@ def main(argv=None) -> int:
                     help="the palm turned this much about the finger direction (%(default)s: a "
                          "three-quarter view; 0 faces the camera, where flexion shows only as "
                          "foreshortening)")
+    ap.add_argument("--motion-speed", type=float, default=1.0, metavar="V",
+                    help="joints and palm move V times as fast (%(default)s)")
+    ap.add_argument("--quarter-turns", type=int, default=0, metavar="K",
+                    help="masks turned K quarter turns in the image plane (%(default)s)")
     ap.add_argument("--thickness", type=float, default=1.0,
                     help="with --tapered: finger radii as a multiple of the model's "
                          "(%(default)s)")
@@ -80,7 +84,8 @@ def main(argv=None) -> int:
     try:
         exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
                                    seed=a.seed, flexion_fraction=a.flexion_fraction, look=look,
-                                   image_scale=a.image_scale, yaw_deg=a.yaw)
+                                   image_scale=a.image_scale, yaw_deg=a.yaw,
+                                   motion_speed=a.motion_speed, quarter_turns=a.quarter_turns)
     except ValueError as err:
         ap.error(str(err))
 

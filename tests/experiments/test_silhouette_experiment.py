@@ -68,3 +68,37 @@ def test_image_scale_scales_the_scene_with_the_image():
     res = run_silhouette_experiment(exp)
     assert res["settings"]["image_scale"] == 2.0
     assert all(0 <= m["r13_abs_err_median_px"] < float("inf") for m in res["two_finger"].values())
+
+
+def test_motion_speed_and_quarter_turns(monkeypatch):
+    """``motion_speed`` V: every sweep and wobble V times as many cycles (1: the motion as
+    before); ``quarter_turns`` K: the tracker sees the masks turned K quarter turns."""
+    import dataclasses
+
+    import numpy as np
+    import pytest
+
+    from torchhand.experiments import silhouettes as S
+
+    base = S.experiment_motion(SilhouetteExperiment())
+    assert base == S.experiment_motion(SilhouetteExperiment(motion_speed=1.0))
+    fast = S.experiment_motion(SilhouetteExperiment(motion_speed=2.0))
+    assert fast == dataclasses.replace(base, cycles=(2.2, 4.0), rotation_cycles=(0.6, 1.6))
+    for bad in (dict(motion_speed=0.0), dict(quarter_turns=1.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SilhouetteExperiment(**bad)
+    seen = []
+    real_track = S.SilhouetteTracker.track
+
+    def track(self, masks, *a, **kw):
+        seen.append(np.asarray(masks))
+        return real_track(self, masks, *a, **kw)
+
+    monkeypatch.setattr(S.SilhouetteTracker, "track", track)
+    kw = dict(seeds=1, frames=2, hidden_frames=0, models=("two_finger",), pipeline=SMALL)
+    plain = run_silhouette_experiment(SilhouetteExperiment(**kw))
+    turned = run_silhouette_experiment(SilhouetteExperiment(quarter_turns=1, **kw))
+    assert seen[1].shape == (2, 2, 320, 240)
+    assert np.array_equal(seen[1], np.rot90(seen[0], 1, axes=(-2, -1)))
+    assert turned["settings"]["quarter_turns"] == 1 and plain["settings"]["quarter_turns"] == 0
+    assert all(np.isfinite(m["joint_rmse_deg"]) for m in turned["two_finger"].values())

@@ -38,6 +38,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import torch
 
 from ..core import wrap_angle
@@ -74,6 +75,13 @@ class SilhouetteExperiment:
     """the image and the hand scaled together by this: masks ``height·R × width·R``, the
     hand's image scale, wrist and drift × R (hands of other sizes in pixels; see
     ``PipelineConfig.resample_beyond`` and ``finer_grid_beyond``)."""
+    motion_speed: float = 1.0
+    """the joints' sweeps and the palm's wobble this many times as fast (their cycles per
+    sequence × this): larger motion between frames."""
+    quarter_turns: int = 0
+    """the masks turned this many quarter turns counter-clockwise in the image plane (the
+    camera rolled about its axis: joint angles and shape unchanged, the hand pointing another
+    way)."""
     hidden_frames: int = 3
     flexion_fraction: float = 1 / 3
     """each flexion joint sweeps from straight over this fraction of its range (0-30° of
@@ -92,6 +100,13 @@ class SilhouetteExperiment:
                 or not 0 < self.image_scale < math.inf:
             raise ValueError(f"SilhouetteExperiment.image_scale: expected a number > 0, got "
                              f"{self.image_scale!r}")
+        v = self.motion_speed
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+            raise ValueError(f"SilhouetteExperiment.motion_speed: expected a number > 0, got "
+                             f"{v!r}")
+        if isinstance(self.quarter_turns, bool) or not isinstance(self.quarter_turns, int):
+            raise ValueError(f"SilhouetteExperiment.quarter_turns: expected an int, got "
+                             f"{self.quarter_turns!r}")
 
 
 def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
@@ -151,9 +166,12 @@ def experiment_motion(exp: SilhouetteExperiment) -> Motion:
     base = quat_mul(torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64),
                     axis_angle_to_quat(yaw))
     R = exp.image_scale
+    v = exp.motion_speed
     return Motion(scale=exp.scale * R, base_quat=tuple(base.tolist()),
                   wrist=(160.0 * R, 215.0 * R), wrist_drift_px=Motion.wrist_drift_px * R,
-                  flexion_fraction=exp.flexion_fraction)
+                  flexion_fraction=exp.flexion_fraction,
+                  cycles=tuple(c * v for c in Motion.cycles),
+                  rotation_cycles=tuple(c * v for c in Motion.rotation_cycles))
 
 
 def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment(),
@@ -176,6 +194,8 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         else:
             masks = render_tapered_masks(model, x, H, W, seed=exp.seed + 2,
                                          hide=hide, look=exp.look)
+        if exp.quarter_turns % 4:
+            masks = np.ascontiguousarray(np.rot90(masks, exp.quarter_turns, axes=(-2, -1)))
         tracker = SilhouetteTracker(model, exp.pipeline)
         t0 = time.perf_counter()
         track = tracker.track(torch.from_numpy(masks), progress=(
