@@ -143,12 +143,15 @@ class PipelineConfig:
     0.7×), and the truncation of the reported belief takes most of the added spread back
     (own masks: r13 σ 3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
     candidate_spread: bool = True
-    """the reported covariance adds the kept coarse candidates' spread about the estimate
-    (:mod:`torchhand.coarse.spread`: each candidate weighted by the coarse stage's own
-    likelihood ``exp(-E / coarse.temperature)``, on t, q and the joint angles): where a
-    silhouette fits several poses about equally well, the filter's local covariance does not
-    see the others. The estimate is the same either way, bit for bit (``filter_std`` stays
-    the filter's own). MEASURED"""
+    """the reported covariance covers the kept coarse candidates' spread about the estimate
+    as well as the filter's own, ``P + [S - P]₊`` (:mod:`torchhand.coarse.spread`: each
+    candidate weighted by the coarse stage's own likelihood ``exp(-E / coarse.temperature)``,
+    on t, q and the joint angles): where a silhouette fits several poses about equally well,
+    the filter's local covariance does not see the others. The estimate is the same either
+    way, bit for bit (``filter_std`` stays the filter's own; shape σ is unchanged). Silhouette
+    experiment, 25 seeds per user, joint angles within ±2σ over frames 20-55: 0.930 -> 0.985
+    in its three-quarter view, 0.834 -> 0.954 with the palm facing the camera, 0.904 ->
+    0.978 on the tapered hand; five_finger (8 seeds) 0.869 -> 0.943."""
     contour_saturation: float = 15.0
     """px: outline samples farther than this from the boundary are not used (a part the mask
     does not show: occluded, or another model's hand)."""

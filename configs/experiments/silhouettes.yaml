@@ -257,9 +257,10 @@ pipeline:
   # reported covariance follows that error through the outline update's gains (0: the file's
   # thickness taken as exact). The estimate is the same either way.
   finger_thickness_std: 0.0
-  # the reported covariance adds the kept coarse candidates' spread about the estimate
-  # (each weighted by exp(-energy / coarse temperature); pose entries): where a
-  # silhouette fits several poses about equally well. The estimate is the same either way.
+  # the reported covariance covers the kept coarse candidates' spread about the estimate
+  # as well as the filter's own (each candidate weighted by exp(-energy / coarse
+  # temperature); t, q and joint angles): where a silhouette fits several poses about
+  # equally well. The estimate is the same either way.
   candidate_spread: true
   # px: outline samples farther than this from the boundary are not used (a part the mask does
   # not show: occluded, or another model's hand).

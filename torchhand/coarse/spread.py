@@ -16,11 +16,12 @@ estimate: the spread is about where the hand is, not which finger is which.
 
 Both ``P`` and ``S`` see part of the uncertainty, and they overlap: candidates near the
 estimate spread as ``P`` does. :func:`cover` reports ``P + [S - P]₊`` (the positive part of
-the difference), a covariance at least as large as either in every direction (and equal to
-``P`` where no candidate lies outside it). Measured in the silhouette experiment (25 seeds per user, joint angles within
-±2σ, frames 20-55): the sum ``P + S`` over-covers in the three-quarter view (0.989 where the
-filter's alone gives 0.930), the larger of the two per entry under-covers facing the camera
-(0.937; the sum 0.961, the filter's 0.834).
+the difference), a covariance at least as large as either in every direction, and ``P``
+itself where ``S ⪯ P``. Measured in the silhouette experiment (25 seeds per user, joint
+angles within ±2σ over frames 20-55): the report holds 0.985 in the three-quarter view and
+0.954 with the palm facing the camera, where the filter's (with its repeating outline
+errors) held 0.930 and 0.834; the sum ``P + S`` over-covers (0.989, with 0.89 within 1σ),
+the larger of the two per entry under-covers facing the camera (0.937).
 """
 
 from __future__ import annotations
