@@ -164,3 +164,16 @@ def test_cover_is_at_least_either():
     Z[:, rows, rows] = 0
     torch.testing.assert_close(cover(Z, S, rows)[:, rows, rows], S[:, rows, rows], rtol=0,
                                atol=1e-10)
+
+
+def test_cover_keeps_a_covariance_that_is_not_finite():
+    """A sequence whose covariance holds NaN keeps it as it is; the others are covered."""
+    P = torch.eye(4, dtype=F64).repeat(2, 1, 1)
+    S = torch.zeros(2, 4, 4, dtype=F64)
+    S[:, :3, :3] = 4 * torch.eye(3, dtype=F64)
+    P[1, 0, 1] = P[1, 1, 0] = math.nan
+    got = cover(P, S, slice(0, 3))
+    assert torch.equal(got[1].isnan(), P[1].isnan())
+    torch.testing.assert_close(got[1].nan_to_num(), P[1].nan_to_num(), rtol=0, atol=0)
+    torch.testing.assert_close(got[0], torch.diag(torch.tensor([4.0, 4, 4, 1], dtype=F64)),
+                               rtol=0, atol=1e-12)

@@ -84,11 +84,15 @@ def cover(cov: Tensor, spread: Tensor, rows: slice) -> Tensor:
         spread: (B, n, n) :func:`candidate_spread` (zero outside ``rows``).
 
     Returns:
-        (B, n, n) symmetric.
+        (B, n, n) symmetric; ``cov`` itself for a sequence where either is not finite.
     """
     P = cov[:, rows, rows]
     D = spread[:, rows, rows].to(P) - P
-    lam, V = torch.linalg.eigh(0.5 * (D + D.transpose(-1, -2)))
+    # a sequence whose covariance is not finite keeps it (eigh would fail on the batch)
+    ok = torch.isfinite(D).all(-1).all(-1)[:, None, None]  # (B, 1, 1)
+    D = torch.where(ok, 0.5 * (D + D.transpose(-1, -2)), 0.0)
+    lam, V = torch.linalg.eigh(D)
     out = cov.clone()
-    out[:, rows, rows] = P + (V * lam.clamp(min=0)[..., None, :]) @ V.transpose(-1, -2)
+    out[:, rows, rows] = P + torch.where(
+        ok, (V * lam.clamp(min=0)[..., None, :]) @ V.transpose(-1, -2), 0.0)
     return out
