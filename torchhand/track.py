@@ -485,7 +485,8 @@ class SilhouetteTracker:
         # the pose entries a candidate's silhouette tests (t, q, joint angles), and the
         # labellings the candidates' spread is taken in
         self._fit_pose = slice(model.layout.t.start, model.layout.theta.stop)
-        self._labels = mirror_symmetry(model) if config.candidate_spread else None
+        self._labels = None if not config.candidate_spread else (
+            self.symmetry if self.symmetry is not None else mirror_symmetry(model))
         self._workers: FeatureWorkers | None = None
         self._sd_workspace: Tensor | None = None  # the signed-distance maps' buffer
 
@@ -934,8 +935,7 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov", "own", "fscale", "wratio",
-                               "cenergy")}
+                               "fingers", "cov", "own", "fscale", "wratio", "cenergy")}
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
         thin = torch.zeros(B, dtype=torch.bool)  # sequences adapting (adapt_thin_fingers_below)
