@@ -3,7 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
-        [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K]
+        [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K] [--plot PNG]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -25,7 +25,9 @@ from pathlib import Path
 
 import torch
 
-from torchhand.experiments.silhouettes import SilhouetteExperiment, run_silhouette_experiment
+from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
+                                               run_silhouette_experiment)
+from torchhand.plots import plot_calibration
 from torchhand.synth import TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
@@ -69,6 +71,9 @@ def main(argv=None) -> int:
     ap.add_argument("--thickness", type=float, default=1.0,
                     help="with --tapered: finger radii as a multiple of the model's "
                          "(%(default)s)")
+    ap.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                    help="write the joint angles' calibration curve here (fraction within "
+                         "±kσ against k, per model and user, beside a normal error's)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
@@ -85,7 +90,9 @@ def main(argv=None) -> int:
         exp = SilhouetteExperiment(seeds=a.seeds, frames=a.frames, models=tuple(a.models),
                                    seed=a.seed, flexion_fraction=a.flexion_fraction, look=look,
                                    image_scale=a.image_scale, yaw_deg=a.yaw,
-                                   motion_speed=a.motion_speed, quarter_turns=a.quarter_turns)
+                                   motion_speed=a.motion_speed, quarter_turns=a.quarter_turns,
+                                   hidden_frames=min(SilhouetteExperiment.hidden_frames,
+                                                     a.frames))
     except ValueError as err:
         ap.error(str(err))
 
@@ -102,6 +109,8 @@ def main(argv=None) -> int:
                 ok = m[k] <= v if op == "<=" else m[k] >= v
                 marks.append(f"{k} {m[k]:.3g} ({'ok' if ok else 'MISSED'} {op} {v})")
             print(f"{model:11s} {user:7s} " + ", ".join(marks)
+                  + f", joints within ±2σ {m['joint_coverage_2sigma']:.3f} (the filter's own "
+                  f"{m['joint_coverage_2sigma_filter']:.3f})"
                   + f", r13 coverage {m['r13_coverage_2sigma']:.2f} (with the filter's own σ "
                   f"{m['r13_coverage_2sigma_filter']:.2f}), joint RMSE as labelled "
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
@@ -111,6 +120,14 @@ def main(argv=None) -> int:
         print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
               f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "
               f"frames/s; stages {', '.join(_stage(k, v) for k, v in tm['stages'].items())})")
+    if a.plot:
+        curves = {}
+        for model in a.models:
+            for user, m in res[model].items():
+                curves[f"{model} {user}"] = (COVERAGE_K, m["joint_coverage_by_k"])
+                curves[f"{model} {user}, filter's own"] = (COVERAGE_K,
+                                                           m["joint_coverage_by_k_filter"])
+        print(f"wrote {plot_calibration(curves, a.plot, title='joint angles, frames 20-T')}")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(res, indent=2, default=str))

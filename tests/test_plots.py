@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from torchhand.model.hand import load_model
-from torchhand.plots import (eval_report, overlay_frames, plot_parameters, plot_sequence,
-                             skeleton_edges, write_strip, write_video)
+from torchhand.plots import (eval_report, overlay_frames, plot_calibration, plot_parameters,
+                             plot_sequence, skeleton_edges, write_strip, write_video)
 from torchhand.synth.sequences import synthesize
 
 T = 12
@@ -168,3 +168,16 @@ def test_eval_report(tmp_path):
     p = eval_report(errors, tmp_path / "e.png", title="eval")
     img = _read(p)
     assert _nonblank(img) and img.shape[1] > img.shape[0]
+
+
+def test_plot_calibration(tmp_path):
+    k = (0.5, 1.0, 2.0, 3.0)
+    p = plot_calibration({"reported": (k, (0.4, 0.7, 0.96, 1.0)),
+                          "filter's own": (k, (0.3, 0.5, 0.8, 0.9))}, tmp_path / "c.png",
+                         title="joints")
+    assert _nonblank(_read(p))
+    with pytest.raises(ValueError, match="at least one"):
+        plot_calibration({}, tmp_path / "d.png")
+    with pytest.raises(ValueError, match="as many fractions"):
+        plot_calibration({"x": (k, (0.5,))}, tmp_path / "d.png")
+    assert not (tmp_path / "d.png").exists()

@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 __all__ = ["skeleton_edges", "plot_parameters", "overlay_frames", "write_strip", "write_video",
-           "plot_sequence", "eval_report"]
+           "plot_sequence", "eval_report", "plot_calibration"]
 
 _SHIFT = 4  # cv2 sub-pixel bits: coordinates are drawn at 1/16 px
 _MAX_SIDE = 4096  # a canvas fitted to diverged keypoints stays this small
@@ -442,5 +442,32 @@ def eval_report(errors: Mapping[str, np.ndarray], out: Path, *, title: str = "")
         axes[k // ncols, k % ncols].set_visible(False)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    return _save_fig(fig, out)
+
+
+def plot_calibration(curves: Mapping[str, tuple[Sequence[float], Sequence[float]]], out: Path,
+                     *, title: str = "") -> Path:
+    """Fraction of errors within ±kσ against k, one line per entry ``name -> (k, fraction)``,
+    beside a normal error's ``erf(k/√2)``: a line below it is overconfident, above it
+    cautious. Returns ``out``."""
+    if not curves:
+        raise ValueError("curves: expected at least one (k, fraction) curve, got none")
+    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    kk = np.linspace(0, max(max(k) for k, _ in curves.values()), 100)
+    ax.plot(kk, [math.erf(k / math.sqrt(2)) for k in kk], color="black", lw=1.2, ls="--",
+            label="normal error")
+    for name, (k, frac) in curves.items():
+        if len(k) != len(frac):
+            raise ValueError(f"curves[{name!r}]: expected as many fractions as k, got "
+                             f"{len(frac)} and {len(k)}")
+        ax.plot(k, frac, marker="o", ms=3, label=name)
+    ax.set_xlabel("k (error within ±kσ)")
+    ax.set_ylabel("fraction")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    if title:
+        ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return _save_fig(fig, out)

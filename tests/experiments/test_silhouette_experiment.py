@@ -27,6 +27,13 @@ def test_experiment_reports_both_coverages_per_user():
                     "r13_coverage_2sigma_filter", "candidate_recall"):
             assert 0 <= m[key] < float("inf"), key
     assert res["settings"]["pipeline"]["persistent_outline_px"] == SMALL.persistent_outline_px
+    from torchhand.experiments.silhouettes import COVERAGE_K
+    for m in res["two_finger"].values():  # the calibration curve: rising, through the 2σ one
+        curve = m["joint_coverage_by_k"]
+        assert len(curve) == len(COVERAGE_K) and curve == sorted(curve)
+        assert curve[COVERAGE_K.index(2.0)] == m["joint_coverage_2sigma"]
+        assert m["joint_coverage_by_k_filter"][COVERAGE_K.index(2.0)] == \
+            m["joint_coverage_2sigma_filter"]
 
 
 def test_a_tracks_sequences_are_sliced_in_every_field():
@@ -84,7 +91,8 @@ def test_motion_speed_and_quarter_turns(monkeypatch):
     assert base == S.experiment_motion(SilhouetteExperiment(motion_speed=1.0))
     fast = S.experiment_motion(SilhouetteExperiment(motion_speed=2.0))
     assert fast == dataclasses.replace(base, cycles=(2.2, 4.0), rotation_cycles=(0.6, 1.6))
-    for bad in (dict(motion_speed=0.0), dict(quarter_turns=1.5)):
+    for bad in (dict(motion_speed=0.0), dict(quarter_turns=1.5),
+                dict(hidden_frames=5, frames=4)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SilhouetteExperiment(**bad)
     seen = []

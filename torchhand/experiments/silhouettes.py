@@ -24,6 +24,8 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
                                (without ``persistent_outline_px``'s part);
     ``joint_coverage_2sigma``  fraction of joint angles within ±2σ of the truth, frames
                                20..T (``_filter``: with the filter's own σ);
+    ``joint_coverage_by_k``    the same within ±kσ for k in :data:`COVERAGE_K` (a
+                               calibration curve; a normal error gives erf(k/√2));
     ``candidate_recall``       fraction of frames whose true pose is among the kept coarse
                                candidates, within 10° on every joint (in the sequence's
                                labelling); ``candidate_recall_either_labelling`` where a
@@ -50,8 +52,8 @@ from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
 
-__all__ = ["SilhouetteExperiment", "experiment_motion", "run_silhouette_experiment",
-           "users_for"]
+__all__ = ["COVERAGE_K", "SilhouetteExperiment", "experiment_motion",
+           "run_silhouette_experiment", "users_for"]
 
 
 def users_for(model) -> dict[str, tuple[float, ...]]:
@@ -104,9 +106,17 @@ class SilhouetteExperiment:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise ValueError(f"SilhouetteExperiment.motion_speed: expected a number > 0, got "
                              f"{v!r}")
+        h = self.hidden_frames
+        if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= self.frames:
+            raise ValueError(f"SilhouetteExperiment.hidden_frames: expected an int in 0..frames "
+                             f"= 0..{self.frames}, got {h!r}")
         if isinstance(self.quarter_turns, bool) or not isinstance(self.quarter_turns, int):
             raise ValueError(f"SilhouetteExperiment.quarter_turns: expected an int, got "
                              f"{self.quarter_turns!r}")
+
+
+COVERAGE_K = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+"""the multiples of σ of ``joint_coverage_by_k``."""
 
 
 def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
@@ -150,6 +160,11 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "r13_coverage_2sigma_filter": float((e13 <= 2 * own[:, -1, i13]).double().mean()),
             "joint_coverage_2sigma": float(cover.double().mean()),
             "joint_coverage_2sigma_filter": float(cover_own.double().mean()),
+            # within ±kσ for k in COVERAGE_K: a calibration curve (the normal's: erf(k/√2))
+            "joint_coverage_by_k": [float((e_j <= k * track.std[:, first:, L.theta])
+                                          .double().mean()) for k in COVERAGE_K],
+            "joint_coverage_by_k_filter": [float((e_j <= k * own[:, first:, L.theta])
+                                                 .double().mean()) for k in COVERAGE_K],
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
