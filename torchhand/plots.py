@@ -453,14 +453,15 @@ def plot_calibration(curves: Mapping[str, tuple[Sequence[float], Sequence[float]
     cautious. Returns ``out``."""
     if not curves:
         raise ValueError("curves: expected at least one (k, fraction) curve, got none")
+    for name, (k, frac) in curves.items():  # before a figure is opened
+        if len(k) != len(frac):
+            raise ValueError(f"curves[{name!r}]: expected as many fractions as k, got "
+                             f"{len(frac)} and {len(k)}")
     fig, ax = plt.subplots(figsize=(5.2, 4.0))
     kk = np.linspace(0, max(max(k) for k, _ in curves.values()), 100)
     ax.plot(kk, [math.erf(k / math.sqrt(2)) for k in kk], color="black", lw=1.2, ls="--",
             label="normal error")
     for name, (k, frac) in curves.items():
-        if len(k) != len(frac):
-            raise ValueError(f"curves[{name!r}]: expected as many fractions as k, got "
-                             f"{len(frac)} and {len(k)}")
         ax.plot(k, frac, marker="o", ms=3, label=name)
     ax.set_xlabel("k (error within ±kσ)")
     ax.set_ylabel("fraction")

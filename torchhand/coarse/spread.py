@@ -50,7 +50,7 @@ def candidate_spread(mean: Tensor, candidates: Tensor, energy: Tensor, temperatu
     Returns:
         (B, n, n), zero outside ``pose`` × ``pose`` and where no energy is finite.
     """
-    B, K, n = candidates.shape
+    B, _, n = candidates.shape
     c = candidates.to(mean)
 
     def offsets(x: Tensor) -> Tensor:  # (B, K, n) x - mean, angles wrapped

@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from ..core import wrap_angle
 from ..model.hand import load_model
@@ -143,10 +144,15 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     e13 = (track.mean[:, -1, i13] - x[:, -1, i13]).abs()
     own = getattr(track, "filter_std", None)
     own = track.std if own is None else own
-    # joint angles within ±2σ over frames 20..T, in the sequence's labelling
+    # joint angles within ±kσ over frames 20..T, in the sequence's labelling: (len(K),)
     e_j = err[:, first:].abs()
-    cover = e_j <= 2 * track.std[:, first:, L.theta]
-    cover_own = e_j <= 2 * own[:, first:, L.theta]
+    ks = torch.tensor(COVERAGE_K, dtype=e_j.dtype).view(-1, 1, 1, 1)
+
+    def coverage(std: Tensor) -> list[float]:
+        return (e_j <= ks * std[:, first:, L.theta]).double().mean((1, 2, 3)).tolist()
+
+    curve, curve_own = coverage(track.std), coverage(own)
+    at2 = COVERAGE_K.index(2.0)
     cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
     within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
@@ -158,13 +164,11 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "r13_abs_err_median_px": float(e13.median()),
             "r13_coverage_2sigma": float((e13 <= 2 * track.std[:, -1, i13]).double().mean()),
             "r13_coverage_2sigma_filter": float((e13 <= 2 * own[:, -1, i13]).double().mean()),
-            "joint_coverage_2sigma": float(cover.double().mean()),
-            "joint_coverage_2sigma_filter": float(cover_own.double().mean()),
+            "joint_coverage_2sigma": curve[at2],
+            "joint_coverage_2sigma_filter": curve_own[at2],
             # within ±kσ for k in COVERAGE_K: a calibration curve (the normal's: erf(k/√2))
-            "joint_coverage_by_k": [float((e_j <= k * track.std[:, first:, L.theta])
-                                          .double().mean()) for k in COVERAGE_K],
-            "joint_coverage_by_k_filter": [float((e_j <= k * own[:, first:, L.theta])
-                                                 .double().mean()) for k in COVERAGE_K],
+            "joint_coverage_by_k": curve,
+            "joint_coverage_by_k_filter": curve_own,
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
