@@ -11,10 +11,12 @@ result files), ``torchhand.data.FitResults`` (a torch Dataset of fitted sequence
 import importlib
 
 from . import filter, model
+from .core.reproducible import enable_strict_mkl, mkl_reproducibility
 from .model import Camera, HandModel, load_model
 
 __version__ = "0.1.0"
-__all__ = ["load_model", "HandModel", "Camera", "filter", "model", "fit", "__version__"]
+__all__ = ["load_model", "HandModel", "Camera", "filter", "model", "fit", "__version__",
+           "mkl_reproducibility", "enable_strict_mkl"]
 
 _LAZY = {"fit", "fitting", "io", "data", "plots", "evaluate", "track", "synth", "tracker"}
 

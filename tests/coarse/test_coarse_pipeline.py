@@ -433,18 +433,21 @@ def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, 
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
-    """In float64 a sequence tracked with others equals it tracked alone to round-off (with
-    the refinement's successive halving too: each sequence halves its own); in float32 too
-    without the refinement (whose Adam steps, normalised by the slope, can grow
-    float32 round-off over frames: ~1e-2 px here)."""
+    """A sequence tracked with others equals it tracked alone: in float64 to round-off (MKL's
+    batched products round each matrix by its memory alignment, ~1e-16), with the
+    refinement's successive halving too (each sequence halves its own); in float32 (the
+    default) bit for bit, refinement and all. Before the filter's matrix-vector products
+    left BLAS, float32 round-off of that kind grew over frames (~1e-2 px here without the
+    refinement; with it a different track)."""
     from dataclasses import replace
 
     _, masks = clip
     f64 = dict(rtol=1e-9, atol=1e-8)
+    same = dict(rtol=0, atol=0)
     for cfg, tol in ((replace(_small_config(), dtype="float64"), f64),
                      (replace(_small_config(), dtype="float64", track_refine_halvings=2), f64),
-                     (replace(_small_config(), track_refine_steps=0),
-                      dict(rtol=1e-4, atol=1e-3))):
+                     (_small_config(), same),
+                     (replace(_small_config(), track_refine_steps=0), same)):
         tr = SilhouetteTracker(model, cfg)
         out = tr.track(torch.from_numpy(masks))
         assert out.mean.dtype == getattr(torch, cfg.dtype)
@@ -453,7 +456,10 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
         assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
         one = tr.track(torch.from_numpy(masks[1:2]))
         torch.testing.assert_close(one.mean[0], out.mean[1], **tol)
-        torch.testing.assert_close(one.candidates[0], out.candidates[1], **tol)
+        torch.testing.assert_close(one.candidates[0], out.candidates[1], equal_nan=True, **tol)
+        torch.testing.assert_close(one.std[0], out.std[1], **tol)
+        two = tr.track(torch.from_numpy(masks[[2, 1]]))  # another batch, another place in it
+        torch.testing.assert_close(two.mean[1], out.mean[1], **tol)
     with pytest.raises(ValueError, match="PipelineConfig.dtype"):
         PipelineConfig(dtype="float16")
     for bad in (-1, 2.5, True):

@@ -55,9 +55,8 @@ def test_the_window_equals_the_whole_image_near_the_silhouette():
     assert torch.equal(ok0, ok1) and not ok0[2].any()
     near = ok0 & (d0.abs() < 22)  # margin - 2
     assert near.sum() > 1000
-    # equal maps; the sample positions round differently in float32 (~2e-5 px at x = 300)
-    torch.testing.assert_close(d1[near], d0[near], rtol=0, atol=1e-4)
-    torch.testing.assert_close(g1[near], g0[near], rtol=0, atol=1e-4)
+    # equal maps near the silhouette, sampled at the same positions: the same bits
+    assert torch.equal(d1[near], d0[near]) and torch.equal(g1[near], g0[near])
     assert (d1[ok0 & ~near].abs() >= 21).all()  # beyond: still far (margin - 3)
 
 
@@ -90,3 +89,40 @@ def test_a_reused_workspace_gives_the_same_maps():
         assert torch.equal(again.offset, fresh.offset)
     assert SignedDistance(b, torch.float64, workspace=first.workspace).maps.dtype \
         == torch.float64
+
+
+def test_samples_are_bilinear_and_do_not_depend_on_the_batch():
+    """Bilinear with pixel centres at integer coordinates, clamped at the window's border (as
+    ``grid_sample`` with border padding, in float64), and a mask's samples are the same bits
+    in any batch, whose silhouettes set the shared window's size."""
+    import torch.nn.functional as Fn
+
+    model = load_model("two_finger")
+    x = synthesize_motion(model, model.rough_shape().expand(3, -1), 2,
+                          torch.Generator().manual_seed(5),
+                          Motion(scale=0.8, wrist=(160.0, 215.0)))
+    masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=2)[:, -1])
+    masks[2] = 0
+    masks[2, 20:200, 10:300] = 1  # a large silhouette: a larger window for any batch with it
+    g = torch.Generator().manual_seed(6)
+    p = torch.rand(3, 3000, 2, generator=g, dtype=torch.float64) * torch.tensor([330.0, 250.0])
+    p = p - 5  # some off the image and the window: clamped to the border
+    for dtype in (torch.float32, torch.float64):
+        sd = SignedDistance(masks, dtype, margin=18)
+        d, grad, ok = sd.sample(p)
+        h, w = sd.maps.shape[-2:]
+        q = p - sd.offset[:, None]
+        grid = torch.stack([(2 * q[..., 0] + 1) / w - 1, (2 * q[..., 1] + 1) / h - 1], -1)
+        ref = Fn.grid_sample(sd.maps.double(), grid[:, None], mode="bilinear",
+                             padding_mode="border", align_corners=False)[:, :, 0]
+        torch.testing.assert_close(d, ref[:, 0], rtol=0, atol=1e-12)
+        torch.testing.assert_close(grad, ref[:, 1:].mT, rtol=0, atol=1e-12)
+        for rows in ([0], [1], [0, 1], [1, 0]):
+            alone = SignedDistance(masks[rows], dtype, margin=18)
+            assert alone.maps.shape[-2:] != (h, w)  # another window size
+            da, ga, oka = alone.sample(p[rows])
+            assert torch.equal(oka, ok[rows])
+            near = oka & (da.abs() < 15)  # margin - 3
+            assert near.sum() > 100
+            assert torch.equal(da[near], d[rows][near]) and torch.equal(ga[near],
+                                                                         grad[rows][near])

@@ -339,6 +339,30 @@ def test_residual_wraps_angle_rows_only():
     assert_close(obs.residual(y, yh)[0, ang], torch.full((8,), -0.2, dtype=F64), rtol=0, atol=1e-12)
 
 
+
+def test_residual_wrap_is_atan2_and_does_not_depend_on_its_batch():
+    """The wrap equals ``atan2(sin, cos)`` (float64), lands in (-π, π], and an element's value
+    is the same whatever tensor it is wrapped in: float32 sin/cos/atan2 round differently in
+    the vectorised body and the scalar tail of a kernel, so a sequence's residual would move
+    with its batch's size."""
+    m = model("two_finger")
+    obs = m.observation
+    g = torch.Generator().manual_seed(4)
+    d = 4 * math.pi * (2 * torch.rand(40, obs.m, generator=g, dtype=F64) - 1)
+    r = obs.residual(d, torch.zeros_like(d))
+    ang = obs.angle_rows
+    ref = torch.atan2(torch.sin(d[:, ang]), torch.cos(d[:, ang]))
+    assert_close(r[:, ang], ref, rtol=0, atol=1e-13)
+    assert (r[:, ang] > -math.pi).all() and (r[:, ang] <= math.pi).all()
+    edge = torch.tensor([[-math.pi, math.pi, 3 * math.pi]], dtype=F64)
+    from torchhand.model.observation import _wrap
+    assert_close(_wrap(edge), torch.full((1, 3), math.pi, dtype=F64), rtol=0, atol=1e-12)
+    d32 = d.float()
+    whole = obs.residual(d32, torch.zeros_like(d32))
+    for rows in (slice(0, 1), slice(3, 4), slice(5, 8), slice(39, 40)):
+        assert torch.equal(obs.residual(d32[rows], torch.zeros_like(d32[rows])), whole[rows])
+
+
 @pytest.mark.parametrize("name", ["two_finger", "five_finger"])
 def test_anchored_positions_equal_pytorch_kinematics(name):
     """``Kinematics.points`` composes only the revolute frames; it equals pk's general FK of

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from ..core import check_config_numbers
+from ..core.linalg import on_whole_blocks
 from ..features.lines import fit_line
 from ..features.types import HandFeatures
 from ..model.hand import HandModel
@@ -158,7 +159,8 @@ class SilhouetteObservations:
         tip_reach = reach.gather(2, table.n_links.to(dev)[None, :, None].expand(B, F, 1))[..., 0]
         straight = reach.amax(-1) <= tip_reach + cfg.curl_margin_px * scale[:, None]
         a = take(axis, slot)  # (B, F, 2)
-        dirv = torch.stack([a[..., 0].cos(), a[..., 0].sin()], -1)
+        # (sin, cos, atan2 on whole SIMD blocks: a sequence's rows round the same in any batch)
+        dirv = torch.stack(on_whole_blocks(lambda v: (v.cos(), v.sin()), a[..., 0]), -1)
         t_obs = take(tip, slot) - 0.5 * take(width, slot)[..., None] * dirv
         use_tip = has & straight & torch.isfinite(t_obs).all(-1)
         tc = table.tip_comp.to(dev)  # (F,)
@@ -198,7 +200,7 @@ class SilhouetteObservations:
             & has[..., None]
         # the line's direction must agree with the finger's (base -> tip) in the reference
         ref_d = ends[:, :, 1:] - ends[:, :, :-1]
-        ref_a = torch.atan2(ref_d[..., 1], ref_d[..., 0])
+        ref_a = on_whole_blocks(torch.atan2, ref_d[..., 1], ref_d[..., 0])
         dang = torch.remainder(alpha - ref_a + math.pi, 2 * math.pi) - math.pi
         ok_seg = ok_seg & (dang.abs() < math.radians(60))
         acs = ac.clamp(min=0)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as Fn
 from torch import Tensor
 
 from ..core.distance import exact_distance
@@ -98,17 +97,31 @@ class SignedDistance:
     def sample(self, p: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Distance and gradient at points ``p`` (B, K, 2) (x, y image px).
 
+        Bilinear in the maps' own pixel coordinates, clamped to the window's border (what
+        ``grid_sample`` with ``padding_mode="border"`` gives), with weights in ``p``'s dtype.
+        Not through ``grid_sample``: its normalised coordinates round-trip through the window
+        size, which is the batch's, so a sequence's samples would move in the last bits with
+        the other silhouettes of its batch (and a float32 track with them, chaotically).
+
         Returns:
             ``(d (B, K), grad (B, K, 2), inside_image (B, K))``.
         """
         B, K, _ = p.shape
         h, w = self.maps.shape[-2:]
-        q = p - self.offset.to(p)[:, None]  # window coordinates
-        grid = torch.stack([(2 * q[..., 0] + 1) / w - 1, (2 * q[..., 1] + 1) / h - 1],
-                           -1).to(self.maps.dtype)
-        out = Fn.grid_sample(self.maps, grid[:, None], mode="bilinear", padding_mode="border",
-                             align_corners=False)[:, :, 0]  # (B, 3, K)
+        q = p - self.offset.to(p)[:, None]  # window coordinates (integer offsets: exact)
+        q = q.nan_to_num(nan=0.0)  # (a NaN point is not inside the image: ok says so)
+        ix, iy = q[..., 0].clamp(0, w - 1), q[..., 1].clamp(0, h - 1)
+        x0, y0 = ix.floor().clamp(max=max(w - 2, 0)), iy.floor().clamp(max=max(h - 2, 0))
+        fx, fy = ix - x0, iy - y0  # (B, K) in [0, 1]
+        i0 = (y0.long() * w + x0.long())  # (B, K) top-left neighbour
+        dx, dy = int(w > 1), w * int(h > 1)
+        flat = self.maps.reshape(B, 3, h * w)
+        corner = lambda off: flat.gather(  # noqa: E731
+            2, (i0 + off)[:, None].expand(B, 3, K)).to(p.dtype)  # (B, 3, K)
+        gx, gy = fx[:, None], fy[:, None]
+        top = torch.lerp(corner(0), corner(dx), gx)
+        bottom = torch.lerp(corner(dy), corner(dy + dx), gx)
+        out = torch.lerp(top, bottom, gy)  # (B, 3, K)
         ok = (p[..., 0] >= 0) & (p[..., 0] <= self.W - 1) & (p[..., 1] >= 0) \
             & (p[..., 1] <= self.H - 1) & ~self.empty.to(p.device)[:, None]
-        out = out.to(p.dtype)
         return out[:, 0], out[:, 1:].mT, ok

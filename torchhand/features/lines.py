@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ..core import ShapeError
+from ..core.linalg import on_whole_blocks
 
 __all__ = ["fit_line", "line_from_points"]
 
@@ -61,18 +62,20 @@ def fit_line(points: Tensor, weights: Tensor | None = None) -> tuple[Tensor, Ten
     cxx = (w * q[..., 0] ** 2).sum(-1) / safe
     cyy = (w * q[..., 1] ** 2).sum(-1) / safe
     cxy = (w * q[..., 0] * q[..., 1]).sum(-1) / safe
-    theta = 0.5 * torch.atan2(2 * cxy, cxx - cyy)  # principal axis, mod π
+    # transcendental functions on whole SIMD blocks (core.linalg.on_whole_blocks): a
+    # sequence's lines do not round by their place in the batch
+    theta = 0.5 * on_whole_blocks(torch.atan2, 2 * cxy, cxx - cyy)  # principal axis, mod π
     half = 0.5 * (cxx - cyy)
     disc = torch.sqrt(half * half + cxy * cxy)
     lam_min = (0.5 * (cxx + cyy) - disc).clamp(min=0)
-    d = torch.stack([torch.cos(theta), torch.sin(theta)], -1)  # (..., 2)
+    d = torch.stack(on_whole_blocks(lambda a: (torch.cos(a), torch.sin(a)), theta), -1)
     # orient by the weighted covariance of position with point index
     idx = torch.arange(p.shape[-2], dtype=p.dtype, device=p.device)
     ibar = (w * idx).sum(-1) / safe
     trend = (w.unsqueeze(-1) * (idx - ibar.unsqueeze(-1)).unsqueeze(-1) * q).sum(-2)  # (..., 2)
     flip = (trend * d).sum(-1) < 0
     d = torch.where(flip.unsqueeze(-1), -d, d)
-    alpha = torch.atan2(d[..., 1], d[..., 0])
+    alpha = on_whole_blocks(torch.atan2, d[..., 1], d[..., 0])
     rho = m[..., 0] * d[..., 1] - m[..., 1] * d[..., 0]
     rms = torch.sqrt(lam_min)
     # degenerate: < 2 weighted points, all coincident, or no trend to orient by
@@ -86,7 +89,7 @@ def line_from_points(u0: Tensor, u1: Tensor) -> tuple[Tensor, Tensor]:
     """The directed line u0 → u1 as (alpha, rho); u0, u1 (..., 2). Exactly the model's form."""
     d = u1 - u0
     ell = d.norm(dim=-1).clamp(min=1e-12)
-    return (torch.atan2(d[..., 1], d[..., 0]),
+    return (on_whole_blocks(torch.atan2, d[..., 1], d[..., 0]),
             (u0[..., 0] * u1[..., 1] - u1[..., 0] * u0[..., 1]) / ell)
 
 

@@ -31,6 +31,7 @@ from torch import Tensor
 from torch.func import jacrev, vmap
 
 from ..core import check_float, check_same_device, check_shape, symmetrize
+from ..core.linalg import matvec
 from ._validate import batched_matrix, check_belief, check_psd, check_vector_out
 
 __all__ = ["predict", "update", "UpdateInfo", "batched_jacobian"]
@@ -82,7 +83,7 @@ def predict(mean: Tensor, cov: Tensor, F: Tensor | BatchedFn, Q: Tensor,
 
 def _predict_impl(mean: Tensor, cov: Tensor, F: Tensor, Q: Tensor) -> tuple[Tensor, Tensor]:
     """Trusting twin of :func:`predict` for a (B, n, n) matrix ``F``."""
-    x = (F @ mean.unsqueeze(-1)).squeeze(-1)  # (B, n)
+    x = matvec(F, mean)  # (B, n)
     P = F @ cov @ F.mT + Q  # (B, n, n)
     return x, symmetrize(P)
 
@@ -183,7 +184,7 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
     Kt = Li.mT @ (Li @ PHt.mT)  # (B, m, n)  = S⁻¹ H P̄
     Kt = torch.where(ok[:, None, None], Kt, torch.zeros_like(Kt))
     K = Kt.mT  # (B, n, m)
-    x = mean + (K @ r.unsqueeze(-1)).squeeze(-1)  # (17)
+    x = mean + matvec(K, r)  # (17)
     P = None
     if need_cov:
         IKH = torch.eye(n, dtype=mean.dtype, device=mean.device) - K @ H  # (B, n, n)
@@ -191,7 +192,7 @@ def _update_impl(mean: Tensor, cov: Tensor, y: Tensor, y_hat: Tensor, H: Tensor,
             R = torch.where(obs, cov_R, 1.0) if diag else torch.where(both, cov_R, 0.0)
         KRK = (K * R.unsqueeze(-2)) @ K.mT if diag else K @ R @ K.mT  # (B, n, n)
         P = symmetrize(IKH @ cov @ IKH.mT + KRK)  # (18), Joseph form
-    z = (Li @ r.unsqueeze(-1)).squeeze(-1)  # (B, m)  whitened innovation, |z|² = rᵀ S⁻¹ r
+    z = matvec(Li, r)  # (B, m)  whitened innovation, |z|² = rᵀ S⁻¹ r
     logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = -0.5 * ((z * z).sum(-1) + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))
     return x, P, UpdateInfo(r, S, K, ll, obs, ok)
@@ -238,23 +239,24 @@ def _update_whitened(mean: Tensor, cov: Tensor, y_hat: Tensor, H: Tensor, R: Ten
     Lm = torch.where(ok[:, None, None], Lm, eye_n)  # a failed element keeps its prediction
     rt = (w * r).unsqueeze(-1)  # (B, m, 1) whitened residual
     if not need_cov:  # x = x̄ + L M⁻¹ Gᵀ r̃ = x̄ + L Lm⁻ᵀ Lm⁻¹ Gᵀ r̃
-        v = torch.linalg.solve_triangular(Lm, G.mT @ rt, upper=False)  # (B, n, 1)
-        v = torch.where(ok[:, None, None], v, 0.0)
-        step = L @ torch.linalg.solve_triangular(Lm.mT, v, upper=True)
-        return mean + step.squeeze(-1), None, None
+        # Lm⁻¹ and products of a matrix and a vector (matvec): MKL's upper triangular solve
+        # and matrix-vector kernels round a matrix by its place in the batch
+        Li = torch.linalg.solve_triangular(Lm, eye_n.expand(B, n, n), upper=False)
+        v = torch.where(ok[:, None], matvec(Li, matvec(G.mT, rt[..., 0])), 0.0)  # (B, n)
+        return mean + matvec(L, matvec(Li.mT, v)), None, None
     # Lm⁻¹ from one batched solve, then matrix products: faster on CPU than solving for the
     # (n, m) and (n, n) right-hand sides themselves (and than a solve from the right)
     Li = torch.linalg.solve_triangular(Lm, eye_n.expand(B, n, n), upper=False)  # (B, n, n)
     Z = torch.where(ok[:, None, None], Li @ G.mT, 0.0)  # (B, n, m)  Lm⁻¹ Gᵀ
     A = L @ Li.mT  # (B, n, n)  L Lm⁻ᵀ
-    v = Z @ rt  # (B, n, 1)
-    x = mean + (A @ v).squeeze(-1)
+    v = matvec(Z, rt[..., 0])  # (B, n)
+    x = mean + matvec(A, v)
     K = (A @ Z) * w.unsqueeze(-2)  # (B, n, m)
     P = A @ A.mT
     if cov_R is not None:
         P = P + (K * torch.where(obs, cov_R - R, 0.0).unsqueeze(-2)) @ K.mT
     P = torch.where(L_ok[:, None, None], symmetrize(P), cov)
-    q = (rt.squeeze(-1).square().sum(-1) - v.squeeze(-1).square().sum(-1))  # rᵀ S⁻¹ r
+    q = (rt.squeeze(-1).square().sum(-1) - v.square().sum(-1))  # rᵀ S⁻¹ r
     logdet = torch.where(obs, R.log(), 0.0).sum(-1) \
         + 2.0 * torch.log(Lm.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = -0.5 * (q + logdet + obs.sum(-1).to(mean.dtype) * math.log(2 * math.pi))

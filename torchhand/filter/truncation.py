@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from ..core import symmetrize
+from ..core.linalg import matvec, on_whole_blocks
 from ..core.errors import ShapeError
 from ._validate import batched_matrix, check_belief
 from .truncnorm import truncnorm_moments
@@ -76,7 +77,7 @@ def normalized_distances(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor,
         (B, K).
     """
     A, b, lower = _check_rows(mean, cov, A, b, lower)
-    proj = (A @ mean.unsqueeze(-1)).squeeze(-1)  # (B, K)
+    proj = matvec(A, mean)  # (B, K)
     s = ((A @ cov) * A).sum(-1).clamp(min=0).sqrt()  # (B, K)
     gap = torch.minimum(b - proj, proj - lower)
     return gap / s
@@ -116,7 +117,7 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
         return mean, cov
     P0 = cov @ A.mT  # (B, n, K)  Q₀ a_k for every k
     G = symmetrize(A @ P0)  # (B, K, K)  a_iᵀ Q a_k, updated in place of Q
-    d = (A @ mean.unsqueeze(-1)).squeeze(-1)  # (B, K)  a_kᵀ q
+    d = matvec(A, mean)  # (B, K)  a_kᵀ q
     # a threshold, not a quantity: detached so the in-place updates of G stay autograd-safe
     tiny = (torch.finfo(mean.dtype).eps * 1e2) * G.diagonal(dim1=-2, dim2=-1).detach().abs()
     beta = mean.new_zeros(B, K)  # (1 - σ_k²)/s_k², 0 where row k is skipped
@@ -134,7 +135,9 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
         if idx.numel() == 0:  # an exact no-op: skip the row's work entirely
             continue
         sel = slice(None) if idx.numel() == B else idx  # gather only when it saves work
-        mu, sig2 = truncnorm_moments(zl[sel], zu[sel])  # (23)-(25), interval form
+        # (23)-(25), interval form; on whole SIMD blocks, so that an element's moments do
+        # not depend on how many others this row cuts
+        mu, sig2 = on_whole_blocks(truncnorm_moments, zl[sel], zu[sel])
         b_k = (1.0 - sig2) / var[sel]  # (n_cut,)
         g_k = mu / s[sel]
         beta[sel, k] = b_k
@@ -149,6 +152,6 @@ def _truncate_impl(mean: Tensor, cov: Tensor, A: Tensor, b: Tensor, lower: Tenso
     # U M = P0 solved as Mᵀ Uᵀ = P0ᵀ: the left-sided batched solve is ~7x faster on CPU here
     U = torch.linalg.solve_triangular(M.mT, P0.mT, upper=False, left=True,
                                       unitriangular=True).mT  # (B, n, K)
-    mean_out = mean + (U @ gamma.unsqueeze(-1)).squeeze(-1)
+    mean_out = mean + matvec(U, gamma)
     cov_out = symmetrize(cov - (U * beta.unsqueeze(-2)) @ U.mT)
     return mean_out, cov_out

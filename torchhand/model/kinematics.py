@@ -21,6 +21,7 @@ import pytorch_kinematics as pk
 import torch
 from torch import Tensor
 
+from ..core.linalg import on_whole_blocks
 from .layout import ParameterLayout
 from .spec import PALM_DIMS, ModelSpec
 
@@ -147,10 +148,13 @@ class _AnchoredChain:
         B = q.shape[0]
         eye = torch.eye(3, dtype=q.dtype, device=q.device)
         Rs, ps = [eye.expand(B, 1, 3, 3)], [q.new_zeros(B, 1, 3)]
+        # sin and cos of every entry at once, on whole SIMD blocks: a few angles per state, so
+        # a state's would otherwise round by its place in the batch
+        sin_q, cos_q = on_whole_blocks(lambda a: (torch.sin(a), torch.cos(a)), q)
         for d, (par, Rc, c, G, Kx, dof) in enumerate(self.levels):
             off = c + torch.einsum("kij,bj->bki", G, q)  # (B, k, 3) in the parent's frame
-            th = q[:, dof][..., None, None]  # (B, k, 1, 1)
-            rot = eye + torch.sin(th) * Kx + (1 - torch.cos(th)) * (Kx @ Kx)  # Rodrigues
+            s, co = sin_q[:, dof][..., None, None], cos_q[:, dof][..., None, None]  # (B,k,1,1)
+            rot = eye + s * Kx + (1 - co) * (Kx @ Kx)  # Rodrigues
             if d == 0:  # the parent is the root
                 R, p = Rc @ rot, off
             else:

@@ -16,10 +16,12 @@ out of that element's update only. A line whose predicted segment is shorter tha
 
 from __future__ import annotations
 
+import math
 
 import torch
 from torch import Tensor
 
+from ..core.linalg import on_whole_blocks
 from .camera import Camera
 from .kinematics import Kinematics
 from .layout import ParameterLayout
@@ -28,8 +30,11 @@ __all__ = ["HandObservation"]
 
 
 def _wrap(a: Tensor) -> Tensor:
-    """Angles to (-π, π]."""
-    return torch.atan2(torch.sin(a), torch.cos(a))
+    """Angles to (-π, π], by whole turns: basic arithmetic rounds the same in the vectorised
+    and the scalar paths of an elementwise kernel (sin, cos and atan2 do not), so an element's
+    result does not depend on where it falls in its tensor, i.e. on its batch."""
+    w = a - (2 * math.pi) * torch.round(a * (0.5 / math.pi))
+    return torch.where(w <= -math.pi, w + 2 * math.pi, w)
 
 
 class HandObservation:
@@ -101,7 +106,7 @@ class HandObservation:
         u0, u1 = u[:, i0], u[:, i1]  # (B, S, 2)
         d = u1 - u0
         ell = d.norm(dim=-1).clamp(min=1e-6)  # (B, S)
-        alpha = torch.atan2(d[..., 1], d[..., 0])
+        alpha = on_whole_blocks(torch.atan2, d[..., 1], d[..., 0])
         rho = (u0[..., 0] * u1[..., 1] - u1[..., 0] * u0[..., 1]) / ell
         return alpha, rho, ell
 

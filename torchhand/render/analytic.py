@@ -68,8 +68,10 @@ class _Sums(torch.autograd.Function):
             return out
         sdf, win = _union(grid, Fc, hr, Fp, ph, pairs, winner=True)
         flat = _flat_tiles(target, seq, pairs[0], pairs[1])
-        out.index_add_(0, pairs[0], _pair_sums(sdf.clone(), pairs[1], flat, target, sharpness))
-        ctx.values = sdf, win
+        mask = []
+        out.index_add_(0, pairs[0], _pair_sums(sdf.clone(), pairs[1], flat, target, sharpness,
+                                               keep_mask=mask))
+        ctx.values = sdf, win, mask[0]
         ctx.flat, ctx.target, ctx.k = flat, target, sharpness
         return out
 
@@ -79,12 +81,12 @@ class _Sums(torch.autograd.Function):
         Fc, hr, Fp, ph = ctx.saved_tensors
         if ctx.pairs is None:  # no part reaches the grid: no slope anywhere
             return tuple(torch.zeros_like(v) for v in (Fc, hr, Fp, ph)) + none
-        sdf, win = ctx.values
+        sdf, win, mask = ctx.values
         hand, tile, Kp, _, tri_hp, tri_tile, _ = ctx.pairs
         # most pixels have no slope (deep inside, far outside, no target near); each of the
         # others sends its slope to the part whose value the union took there
         T2 = TILE * TILE
-        pix, g_all = _slopes(sdf, hand, tile, ctx.flat, ctx.target, ctx.k, G)  # (n,) each
+        pix, g_all = _slopes(sdf, mask, hand, ctx.flat, ctx.target, ctx.k, G)  # (n,) each
         part = win.view(-1).index_select(0, pix).long()  # -1 the palm, else a triple
         corners, basis = _tables(ctx.target.grid, Fc.dtype, Fc.device)
         gFp, gph = torch.zeros_like(Fp), torch.zeros_like(ph)
@@ -135,17 +137,20 @@ def _pixels(corners: Tensor, basis: Tensor, tile: Tensor, j: Tensor) -> Tensor:
     return torch.stack([b[0], c[:, 0] + b[1], c[:, 1] + b[2]], -1)
 
 
-def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: float,
+def _slopes(sdf: Tensor, mask: Tensor, hand: Tensor, flat: Tensor, target, k: float,
             G: Tensor) -> tuple[Tensor, Tensor]:
     """``Σ_j G[hand, j] ∂sum_j/∂sdf`` at the pixels of the K pairs where it is not 0:
-    ``(pix (n,), slope (n,))``, ``pix`` flat into (K, TILE²).
+    ``(pix (n,), slope (n,))``, ``pix`` flat into (K, TILE²); ``mask`` (K, TILE²) the
+    forward's soft mask, whose sigmoid is taken back from it (not evaluated again on the band
+    alone: a float32 sigmoid rounds differently in a kernel's vectorised body and its scalar
+    tail, so a pixel's slope would depend on how many band pixels the batch has).
 
     The sums are ``Σ m t, Σ m, Σ m dt, Σ t clamp(sdf, 0, τ)/τ`` (and a count, constant) with the
     stretched, clamped soft mask ``m`` of :func:`~torchhand.render.soft.soft_mask`: ``m`` has a
     slope only on the soft edge ``|sdf| < CUT / k`` and the distance term on ``0 <= sdf <= τ``,
     so only the pixels of those bands (1 % wider, for round-off) are evaluated, by
     the same formulas a dense evaluation uses."""
-    grid, tau = target.grid, target.truncation
+    tau = target.truncation
     T2 = TILE * TILE
     edge = 1.01 * CUT / k + 1e-6
     band = (sdf > -edge) & (sdf <= max(edge, tau))
@@ -157,12 +162,9 @@ def _slopes(sdf: Tensor, hand: Tensor, tile: Tensor, flat: Tensor, target, k: fl
     t, dt = maps.index_select(0, row), maps.index_select(0, row + T2)
     # the upstream gradient of each pixel's hand, the four sums that have a slope: (4, n)
     g0, g1, g2, g3 = G[:, :4].T.contiguous().index_select(1, hand.index_select(0, pair))
-    sig = torch.sigmoid(d * -k)
-    raw = (sig - _EPS) * _STRETCH
-    dm = torch.where((raw > 0) & (raw < 1), sig * (1 - sig) * (-k * _STRETCH), 0.0)
-    if not grid.all_valid:
-        dm = torch.where(grid.valid.view(-1).index_select(0, tile.index_select(0, pair) * T2 + j),
-                         dm, 0.0)
+    m = mask.view(-1).index_select(0, pix)  # clamped (invalid pixels: 0, no slope)
+    sig = m * (1.0 / _STRETCH) + _EPS
+    dm = torch.where((m > 0) & (m < 1), sig * (1 - sig) * (-k * _STRETCH), 0.0)
     slope = dm * (g0 * t + g1 + g2 * dt)
     slope = slope + torch.where((d >= 0) & (d <= tau), t * (g3 / tau), 0.0)
     keep = (slope != 0).nonzero()[:, 0]

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from ..core import check_shape, symmetrize
+from ..core.linalg import matvec
 from ..filter.ekf import _update_impl
 from ..filter.truncation import _truncate_impl
 from ..model.hand import HandModel
@@ -190,7 +191,7 @@ class ConstrainedEKF:
             if sel is not None:
                 y_hat, H = y_hat[:, sel], H[:, sel]
             # h linearised at x_lin, evaluated at the prior mean: h(x_lin) + H (x̄ - x_lin)
-            y_lin = y_hat + (H @ (prior_mean - x_lin).unsqueeze(-1)).squeeze(-1)
+            y_lin = y_hat + matvec(H, prior_mean - x_lin)
             last = it == self.config.iterations - 1  # inner iterations move the mean only
             x_lin, cov, info = _update_impl(prior_mean, prior_cov, y, y_lin, H, R, rows,
                                             residual, need_cov=last)

@@ -36,6 +36,7 @@ from dataclasses import dataclass, fields
 import torch
 from torch import Tensor
 
+from ..core.linalg import matvec
 from ..filter.ekf import UpdateInfo, _update_whitened
 
 __all__ = ["OutlineUpdate", "outline_cost", "outline_update"]
@@ -227,7 +228,7 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         rows = lin.vis & lin.inside & (lin.d.abs() < saturation)  # the samples that count
         var = std ** 2 * (1 + (lin.d / (3 * std)) ** 2)
         # h linearised at x, evaluated at the prior mean: h(x) + H (x̄ - x)
-        y_hat = lin.d + (lin.Hm @ (m - x).unsqueeze(-1)).squeeze(-1)
+        y_hat = lin.d + matvec(lin.Hm, m - x)
         x_new, cov, info = _update_whitened(
             m, P, y_hat, lin.Hm, var, rows, chol=(L, pd), need_cov=last,
             cov_R=var * cov_factor if cov_factor != 1 else None)
