@@ -322,3 +322,13 @@ def test_swap_branch_exchanges_the_distal_joints_of_neighbouring_fingers(model):
     far = replace(cfg, swap_within_px=1e-3)
     _, none = MultiHypothesisEKF(model, far).spawn(HypothesisSet.from_belief(mean, cov, 4))
     assert (none == 0).all()
+
+
+def test_mirror_angles_round_the_same_in_any_batch(model):
+    """A state's mirror angles (float32) are the same bits alone and in batches of any size:
+    a few parts per state would otherwise land in a kernel's scalar tail by the batch's size."""
+    x = _tilted_states(model, 37).float()
+    parts = MirrorParts(model)
+    whole = parts.analyse(x).delta
+    for rows in (slice(0, 1), slice(5, 6), slice(3, 10), slice(30, 37)):
+        assert torch.equal(parts.analyse(x[rows].clone()).delta, whole[rows])

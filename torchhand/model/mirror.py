@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..core.linalg import on_whole_blocks
 from .camera import rotate
 
 __all__ = ["MirrorParts", "MirrorAnalysis"]
@@ -75,8 +76,9 @@ class MirrorParts:
         v_perp = v - (a * v).sum(-1, keepdim=True) * a
         a_xy = a[..., :2].norm(dim=-1)
         b = torch.stack([-a[..., 1], a[..., 0]], -1) / a_xy.clamp(min=1e-12).unsqueeze(-1)
-        phi = torch.atan2((w[..., :2] * b).sum(-1), (v_perp[..., :2] * b).sum(-1))
-        delta = torch.atan2(torch.sin(2 * phi), torch.cos(2 * phi))
+        # (on whole SIMD blocks: a few parts per state would round by their place in the batch)
+        phi = on_whole_blocks(torch.atan2, (w[..., :2] * b).sum(-1), (v_perp[..., :2] * b).sum(-1))
+        delta = on_whole_blocks(lambda f: torch.atan2(torch.sin(2 * f), torch.cos(2 * f)), phi)
         valid = (a_xy >= self.min_axis_in_image) & (vn > 1e-9)
         u = model.camera.to_camera(q, p)[..., :2] + x[:, model.layout.t].unsqueeze(1)
         return MirrorAnalysis(ambiguity, delta, valid, u)
