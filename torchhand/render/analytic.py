@@ -68,10 +68,9 @@ class _Sums(torch.autograd.Function):
             return out
         sdf, win = _union(grid, Fc, hr, Fp, ph, pairs, winner=True)
         flat = _flat_tiles(target, seq, pairs[0], pairs[1])
-        mask = []
-        out.index_add_(0, pairs[0], _pair_sums(sdf.clone(), pairs[1], flat, target, sharpness,
-                                               keep_mask=mask))
-        ctx.values = sdf, win, mask[0]
+        sums, mask = _pair_sums(sdf.clone(), pairs[1], flat, target, sharpness, with_mask=True)
+        out.index_add_(0, pairs[0], sums)
+        ctx.values = sdf, win, mask
         ctx.flat, ctx.target, ctx.k = flat, target, sharpness
         return out
 

@@ -245,21 +245,20 @@ def fast_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float, cuto
 
 
 def _pair_sums(sdf: Tensor, tile: Tensor, flat: Tensor, target, sharpness: float,
-               keep_mask: list | None = None) -> Tensor:
+               with_mask: bool = False) -> Tensor | tuple[Tensor, Tensor]:
     """The five sums (K, 5) of each pair from its union sdf (K, TILE²), which is overwritten;
-    ``flat`` (K,) the pairs' target rows (:func:`_flat_tiles`). ``keep_mask``: a list that
-    the soft mask (K, TILE²) is appended to (the analytic backward's slopes)."""
+    ``flat`` (K,) the pairs' target rows (:func:`_flat_tiles`). ``with_mask``: also the soft
+    mask (K, TILE²), for the analytic backward's slopes."""
     grid, tau = target.grid, target.truncation
     maps = target.maps.view(-1, 2, TILE * TILE).index_select(0, flat)  # (K, 2, TILE²): t, dt
     m = torch.mul(sdf, -sharpness).sigmoid_().sub_(_EPS).mul_(_STRETCH).clamp_(0, 1)
     if not grid.all_valid:
         m.mul_(grid.valid.index_select(0, tile))
-    if keep_mask is not None:
-        keep_mask.append(m)
     md = torch.bmm(maps, m[:, :, None])[..., 0]  # (K, 2): Σ m t, Σ m dt
-    return torch.stack([md[:, 0], m.sum(-1), md[:, 1],
+    sums = torch.stack([md[:, 0], m.sum(-1), md[:, 1],
                         torch.linalg.vecdot(maps[:, 0], sdf.clamp_(0, tau)) * (1.0 / tau),
                         target.count.view(-1).index_select(0, flat)], -1)
+    return (sums, m) if with_mask else sums
 
 
 def compiled_energy_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
