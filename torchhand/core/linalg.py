@@ -41,7 +41,7 @@ def on_whole_blocks(fn, *xs: Tensor, fill: float = 0.0):
     shape = xs[0].shape
     n = xs[0].numel()
     pad = -n % _BLOCK
-    flat = [x.reshape(-1).contiguous() for x in xs]  # (a strided input takes the scalar loop)
+    flat = [x.reshape(-1).contiguous() for x in xs]
     if pad:
         flat = [torch.cat([x, x.new_full((pad,), fill)]) for x in flat]
     out = fn(*flat)

@@ -43,7 +43,8 @@ def _mkl_functions():
 
 def mkl_reproducibility() -> str:
     """``"strict"`` (MKL's results do not depend on alignment or threads), ``"default"``, or
-    ``"no mkl"`` (torch does not use MKL here)."""
+    ``"no mkl"`` (torch does not use MKL here, or its mode functions are not where a Linux
+    build keeps them, in ``libtorch_cpu.so``)."""
     fns = _mkl_functions()
     if fns is None:
         return "no mkl"
