@@ -27,9 +27,9 @@ def matvec(A: Tensor, v: Tensor) -> Tensor:
 _BLOCK = 64  # elements: whole steps of the widest vectorised loop (2 × 16 float32 on AVX-512)
 
 
-def on_whole_blocks(fn, *xs: Tensor, fill: float = 0.0):
+def on_whole_blocks(fn, *xs: Tensor):
     """``fn(*xs)`` for an elementwise ``fn`` and tensors of one shape, evaluated on flat
-    copies padded with ``fill`` to a whole number of 64-element blocks, and cut back.
+    copies padded with zeros to a whole number of 64-element blocks, and cut back.
 
     A torch elementwise kernel runs its vectorised body over whole steps and a scalar loop
     over the rest, and the two round transcendental functions (exp, erfc, sin, atan2, ...)
@@ -43,7 +43,7 @@ def on_whole_blocks(fn, *xs: Tensor, fill: float = 0.0):
     pad = -n % _BLOCK
     flat = [x.reshape(-1).contiguous() for x in xs]
     if pad:
-        flat = [torch.cat([x, x.new_full((pad,), fill)]) for x in flat]
+        flat = [torch.cat([x, x.new_zeros(pad)]) for x in flat]
     out = fn(*flat)
     if isinstance(out, tuple):
         return tuple(o[:n].view(shape) for o in out)

@@ -16,6 +16,7 @@ process's first computation, or the environment variable. The mode is the whole 
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 
 import torch
@@ -26,6 +27,7 @@ _AUTO, _STRICT = 2, 0x10000  # MKL_CBWR_AUTO, MKL_CBWR_STRICT (mkl_service.h)
 _ALL = -1  # MKL_CBWR_ALL: query the whole mode
 
 
+@functools.lru_cache(maxsize=1)
 def _mkl_functions():
     """MKL's (get, set) of the reproducibility mode, or None where torch has no MKL."""
     if not torch.backends.mkl.is_available():

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..core.angles import wrap_angle
 from ..core.linalg import on_whole_blocks
 from .camera import rotate
 
@@ -78,7 +79,7 @@ class MirrorParts:
         b = torch.stack([-a[..., 1], a[..., 0]], -1) / a_xy.clamp(min=1e-12).unsqueeze(-1)
         # (on whole SIMD blocks: a few parts per state would round by their place in the batch)
         phi = on_whole_blocks(torch.atan2, (w[..., :2] * b).sum(-1), (v_perp[..., :2] * b).sum(-1))
-        delta = on_whole_blocks(lambda f: torch.atan2(torch.sin(2 * f), torch.cos(2 * f)), phi)
+        delta = -wrap_angle(-2 * phi)  # 2φ to (-π, π], by whole turns
         valid = (a_xy >= self.min_axis_in_image) & (vn > 1e-9)
         u = model.camera.to_camera(q, p)[..., :2] + x[:, model.layout.t].unsqueeze(1)
         return MirrorAnalysis(ambiguity, delta, valid, u)

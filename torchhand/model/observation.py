@@ -16,11 +16,10 @@ out of that element's update only. A line whose predicted segment is shorter tha
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
+from ..core.angles import wrap_angle
 from ..core.linalg import on_whole_blocks
 from .camera import Camera
 from .kinematics import Kinematics
@@ -33,8 +32,7 @@ def _wrap(a: Tensor) -> Tensor:
     """Angles to (-π, π], by whole turns: basic arithmetic rounds the same in the vectorised
     and the scalar paths of an elementwise kernel (sin, cos and atan2 do not), so an element's
     result does not depend on where it falls in its tensor, i.e. on its batch."""
-    w = a - (2 * math.pi) * torch.round(a * (0.5 / math.pi))
-    return torch.where(w <= -math.pi, w + 2 * math.pi, w)
+    return -wrap_angle(-a)
 
 
 class HandObservation:
