@@ -2,7 +2,8 @@
 """Track hands from silhouettes rendered by an independent (OpenCV) renderer; report metrics.
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
-        [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]]
+        [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]
+         [--focal-px 250 [--known-camera]]]
         [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K] [--plot PNG]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
@@ -71,6 +72,13 @@ def main(argv=None) -> int:
     ap.add_argument("--thickness", type=float, default=1.0,
                     help="with --tapered: finger radii as a multiple of the model's "
                          "(%(default)s)")
+    ap.add_argument("--focal-px", type=float, default=0.0, metavar="F",
+                    help="with --tapered: a pinhole camera of focal length F px (principal "
+                         "point at the image's centre) instead of weak perspective "
+                         "(%(default)s: none; a webcam's is 210-280 px across 320)")
+    ap.add_argument("--known-camera", action="store_true",
+                    help="with --focal-px: track with that pinhole camera (a perspective "
+                         "Camera) instead of weak perspective")
     ap.add_argument("--plot", type=Path, default=None, metavar="PNG",
                     help="write the joint angles' calibration curve here (fraction within "
                          "±kσ against k, per model and user, beside a normal error's)")
@@ -78,11 +86,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
-    if not a.tapered and (a.forearm or a.taper != 0.4 or a.thickness != 1):
-        ap.error("--taper, --forearm and --thickness need --tapered")
+    if not a.tapered and (a.forearm or a.taper != 0.4 or a.thickness != 1 or a.focal_px):
+        ap.error("--taper, --forearm, --thickness and --focal-px need --tapered")
     try:
-        look = (TaperedHand(taper=a.taper, forearm=a.forearm, thickness=a.thickness)
-                if a.tapered else None)
+        look = (TaperedHand(taper=a.taper, forearm=a.forearm, thickness=a.thickness,
+                            focal_px=a.focal_px) if a.tapered else None)
     except ValueError as err:
         ap.error(str(err))
     torch.set_num_threads(a.threads)
@@ -91,6 +99,7 @@ def main(argv=None) -> int:
                                    seed=a.seed, flexion_fraction=a.flexion_fraction, look=look,
                                    image_scale=a.image_scale, yaw_deg=a.yaw,
                                    motion_speed=a.motion_speed, quarter_turns=a.quarter_turns,
+                                   known_camera=a.known_camera,
                                    hidden_frames=min(SilhouetteExperiment.hidden_frames,
                                                      a.frames))
     except ValueError as err:

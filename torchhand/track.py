@@ -902,6 +902,8 @@ class SilhouetteTracker:
         if self.model.camera.kind == "orthographic":
             return np.ones_like(size), np.full_like(size, g0)
         s = resample_factors(size, tuned, cfg.resample_beyond)
+        if self.model.camera.is_perspective:  # its focal length and centre are the input's px
+            s = np.ones_like(size)
         with np.errstate(invalid="ignore"):
             small = (s == 1) & (size * cfg.finer_grid_beyond < tuned) \
                 if cfg.finer_grid_beyond > 1 else np.zeros(size.shape, bool)

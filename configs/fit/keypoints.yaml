@@ -19,6 +19,13 @@ threads: 0
 
 # also write each frame's full covariance cov (T, n, n) into the result files.
 save_cov: false
+# the camera's focal length (px of the input): a pinhole camera, nearer parts of the hand
+# looking larger (0: weak perspective, the paper's camera, for a hand far from the camera
+# against its size).
+focal_px: 0.0
+# with focal_px: the pinhole's principal point [x, y] px; null: each mask sequence's image
+# centre ((W - 1) / 2, (H - 1) / 2). Keypoint input needs it given.
+principal_point: null
 # which input of a sequence to fit: "auto" (keypoints where a file has them, else its masks),
 # "keypoints" or "masks" (a file without it fails).
 use: auto

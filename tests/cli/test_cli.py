@@ -120,6 +120,32 @@ def test_masks_from_png_folder_and_video(tmp_path, capsys):
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
 
 
+def test_a_pinhole_camera_from_the_config(tmp_path, capsys):
+    """``focal_px`` fits through a perspective camera, centred on each mask sequence's image;
+    keypoint input without ``principal_point`` fails alone, saying what to set."""
+    d = tmp_path / "data"
+    assert main(["synth", str(d), "--sequences", "1", "--frames", "2", "--masks", "--size",
+                 "120", "160", "--quiet"]) == 0
+    np.savez(d / "kp_only.npz", keypoints=np.load(d / "seq_00000.npz")["keypoints"])
+    rc, so, se = _run(capsys, "fit", str(d), "--out", str(tmp_path / "pin"), "--use", "auto",
+                      "--set", "focal_px=200", "--quiet", *FAST)
+    assert rc == 1 and "principal_point" in se and "kp_only" in se
+    s = json.loads((tmp_path / "pin" / "summary.json").read_text())
+    assert s["sequences"]["kp_only"]["status"] == "failed"
+    weak = tmp_path / "weak"
+    assert _run(capsys, "fit", str(d / "seq_00000.npz"), "--out", str(weak), "--use", "masks",
+                "--quiet", *FAST)[0] == 0
+    pin = tmp_path / "pin_masks"
+    assert _run(capsys, "fit", str(d / "seq_00000.npz"), "--out", str(pin), "--use", "masks",
+                "--set", "focal_px=200", "--quiet", *FAST)[0] == 0
+    a, b = (load_result(p / "seq_00000.npz")["mean"] for p in (weak, pin))
+    assert np.isfinite(b).all() and not np.allclose(a, b)
+    rc, so, se = _run(capsys, "fit", str(d / "kp_only.npz"), "--out", str(tmp_path / "kp"),
+                      "--set", "focal_px=200", "--set", "principal_point=[79.5, 59.5]",
+                      "--quiet")
+    assert rc == 0, se
+
+
 def _one_line_error(capsys, *argv, rc_expected=1) -> str:
     rc, so, se = _run(capsys, *argv)
     assert rc == rc_expected, (rc, so, se)

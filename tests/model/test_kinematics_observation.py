@@ -16,7 +16,9 @@ import torchhand
 
 F64 = torch.float64
 CAMERAS = {"weak_perspective": torchhand.Camera("weak_perspective"),
-           "orthographic": torchhand.Camera("orthographic", 1.5)}
+           "orthographic": torchhand.Camera("orthographic", 1.5),
+           "perspective": torchhand.Camera("perspective", focal_px=400.0,
+                                           principal_point=(120.0, 90.0))}
 
 
 _MODELS: dict = {}

@@ -82,7 +82,42 @@ def test_the_tapered_hand_keeps_the_image_symmetry(scene):
     assert (a != b).mean() < 1e-4  # at most a few rounding pixels
 
 
+def test_a_pinhole_camera_far_away_is_the_weak_perspective_one(scene):
+    m, x = scene
+    weak = render_tapered_masks(m, x, H, W, seed=0, ragged=False).astype(bool)
+    far = render_tapered_masks(m, x, H, W, seed=0, ragged=False,
+                               look=TaperedHand(focal_px=1e7)).astype(bool)
+    assert (weak != far).mean() < 2e-5
+    near = render_tapered_masks(m, x, H, W, seed=0, ragged=False,
+                                look=TaperedHand(focal_px=250.0)).astype(bool)
+    assert ((near != weak).sum((2, 3)) > 50).all()  # (where, the test below pins)
+
+
+def test_the_pinhole_projects_through_one_centre(scene):
+    """Each FK point lands where the ray from the camera's centre (f in front of the origin's
+    depth, above the principal point) meets the image plane through the origin (float64, from
+    the rotated points)."""
+    from torchhand.model.camera import rotate
+    from torchhand.synth.tapered import _pinhole
+
+    m, x = scene
+    x = x.reshape(-1, m.n).double()
+    L = m.layout
+    f, pp = 250.0, torch.tensor([150.0, 110.0], dtype=x.dtype)
+    img, _, ppm, _, mag = _pinhole(m, x, np.zeros((1, 3)), f, tuple(pp.tolist()))
+    q, t = x[:, L.q], x[:, L.t]
+    p = rotate(q, m.kinematics.points(x))  # (M, P, 3) about the origin, px
+    p = torch.cat([p[..., :2] + t[:, None], p[..., 2:]], -1)  # the origin at (t, 0)
+    eye = torch.cat([pp, pp.new_tensor([-f])])  # the camera centre (3,)
+    ray = p - eye
+    hit = eye[:2] + ray[..., :2] * (-eye[2] / ray[..., 2])[..., None]  # on the plane z = 0
+    np.testing.assert_allclose(img, hit.numpy(), atol=1e-9)
+    np.testing.assert_allclose(mag, (f / ray[..., 2]).numpy(), rtol=1e-12)
+    assert ppm.shape == (x.shape[0],) and (mag.max(1) > 1.02).all() and (mag.min(1) < 0.98).all()
+
+
 @pytest.mark.parametrize("bad, match", [(dict(taper=-0.1), "taper"),
+                                        (dict(focal_px=1.0), "focal_px"),
                                         (dict(forearm=True), "forearm"),
                                         (dict(palm_round="x"), "palm_round")])
 def test_bad_looks_are_refused(bad, match):

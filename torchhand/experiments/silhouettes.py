@@ -45,6 +45,7 @@ import torch
 from torch import Tensor
 
 from ..core import wrap_angle
+from ..model.camera import Camera
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
 from ..synth import (Motion, TaperedHand, pick_occlusions, render_masks,
@@ -96,6 +97,10 @@ class SilhouetteExperiment:
     :class:`~torchhand.synth.TaperedHand`: tapered fingers, a rounded palm and optionally a
     forearm (:func:`~torchhand.synth.render_tapered_masks`), a hand the tracker's primitives
     do not match."""
+    known_camera: bool = False
+    """with a ``look`` seen through a pinhole (``focal_px``), track with that camera
+    (:class:`~torchhand.model.Camera` ``"perspective"``, the masks' centre as its principal
+    point) instead of weak perspective."""
     pipeline: PipelineConfig = field(default_factory=PipelineConfig)
 
     def __post_init__(self):
@@ -111,6 +116,10 @@ class SilhouetteExperiment:
         if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= self.frames:
             raise ValueError(f"SilhouetteExperiment.hidden_frames: expected an int in 0..frames "
                              f"= 0..{self.frames}, got {h!r}")
+        if self.known_camera and (self.look is None or not self.look.focal_px):
+            raise ValueError("SilhouetteExperiment.known_camera: needs a look seen through a "
+                             "pinhole camera (TaperedHand(focal_px=...)), got look="
+                             f"{self.look!r}")
         if isinstance(self.quarter_turns, bool) or not isinstance(self.quarter_turns, int):
             raise ValueError(f"SilhouetteExperiment.quarter_turns: expected an int, got "
                              f"{self.quarter_turns!r}")
@@ -215,7 +224,12 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
                                          hide=hide, look=exp.look)
         if exp.quarter_turns % 4:
             masks = np.ascontiguousarray(np.rot90(masks, exp.quarter_turns, axes=(-2, -1)))
-        tracker = SilhouetteTracker(model, exp.pipeline)
+        seen = model
+        if exp.known_camera:
+            h, w = masks.shape[-2:]
+            seen = model.with_camera(Camera("perspective", focal_px=exp.look.focal_px,
+                                            principal_point=((w - 1) / 2, (h - 1) / 2)))
+        tracker = SilhouetteTracker(seen, exp.pipeline)
         t0 = time.perf_counter()
         track = tracker.track(torch.from_numpy(masks), progress=(
             (lambda t, T, n=name: progress(f"{n}: frame {t}/{T}")) if progress else None))

@@ -27,6 +27,7 @@ import torch
 from ..io.config import FitConfig, config_hash, dump_config, load_config
 from ..io.inputs import InputError, Sequence, SequenceSource, discover
 from ..io.results import read_summary, save_npz, write_summary
+from ..model.camera import Camera
 from ..model.hand import load_model
 from .api import fit
 
@@ -176,18 +177,41 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
             groups.setdefault(key, []).append(seq)
         except Exception as e:  # noqa: BLE001 — a sequence that cannot be read fails alone
             results[src.name] = SequenceResult(src.name, str(src.path), error=_one_line(e))
-    for seqs in groups.values():
+    for key, seqs in groups.items():
         try:
-            for r in _fit_group(seqs, config, model, progress):
+            seen = _with_camera(model, config, key)
+        except InputError as e:  # keypoints without a principal point: these fail, not all
+            for s in seqs:
+                results[s.name] = SequenceResult(s.name, s.source, error=_one_line(e),
+                                                 frames=s.T)
+            continue
+        try:
+            for r in _fit_group(seqs, config, seen, progress):
                 results[r.name] = r
         except Exception:  # noqa: BLE001 — find the sequence that breaks the batch
             for s in seqs:
                 try:
-                    results[s.name] = _fit_group([s], config, model)[0]
+                    results[s.name] = _fit_group([s], config, seen)[0]
                 except Exception as e:  # noqa: BLE001
                     results[s.name] = SequenceResult(s.name, s.source, error=_one_line(e),
                                                      frames=s.T)
     return [results[s.name] for s in sources]
+
+
+def _with_camera(model, config: FitConfig, key: tuple):
+    """``model`` seen through ``config``'s pinhole camera (if it has one) for a group of
+    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W)``)."""
+    if not config.focal_px:
+        return model
+    pp = config.principal_point
+    if pp is None:
+        if key[0] != "masks":
+            raise InputError("focal_px is set but principal_point is not: keypoint input has no "
+                             "image size to take its centre from; expected principal_point: "
+                             "[x, y]")
+        pp = ((key[2] - 1) / 2, (key[1] - 1) / 2)
+    return model.with_camera(Camera("perspective", focal_px=float(config.focal_px),
+                                    principal_point=tuple(pp)))
 
 
 @dataclass

@@ -24,6 +24,7 @@ import difflib
 import functools
 import hashlib
 import json
+import math
 import os
 import re
 import tempfile
@@ -74,6 +75,13 @@ class FitConfig:
     """torch threads per worker (0: leave torch's default)."""
     save_cov: bool = False
     """also write each frame's full covariance ``cov (T, n, n)`` into the result files."""
+    focal_px: float = 0.0
+    """the camera's focal length (px of the input): a pinhole camera, nearer parts of the hand
+    looking larger (0: weak perspective, the paper's camera, for a hand far from the camera
+    against its size)."""
+    principal_point: tuple[float, float] | None = None
+    """with ``focal_px``: the pinhole's principal point (x, y) px; null: each mask sequence's
+    image centre ``((W - 1) / 2, (H - 1) / 2)``. Keypoint input needs it given."""
     use: str = "auto"
     """which input of a sequence to fit: ``"auto"`` (keypoints where a file has them, else its
     masks), ``"keypoints"`` or ``"masks"`` (a file without it fails)."""
@@ -95,6 +103,16 @@ class FitConfig:
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"FitConfig.dtype: expected 'float32' or 'float64', got "
                              f"{self.dtype!r}")
+        f = self.focal_px
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 <= f < math.inf:
+            raise ValueError(f"FitConfig.focal_px: expected a focal length >= 0 px (0: weak "
+                             f"perspective), got {f!r}")
+        pp = self.principal_point
+        if pp is not None and not (len(pp) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in pp)):
+            raise ValueError(f"FitConfig.principal_point: expected null or (x, y) px, got "
+                             f"{pp!r}")
         if self.use not in ("auto", "keypoints", "masks"):
             raise ValueError(f"FitConfig.use: expected 'auto', 'keypoints' or 'masks', got "
                              f"{self.use!r}")

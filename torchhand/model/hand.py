@@ -115,14 +115,20 @@ class HandModel:
         """The palm box ``[-rw/2, rw/2] × [0, rh] × [-rd/2, rd/2]`` in the image, as the 2-D
         zonotope ``c + Σ λ_i g_i`` (λ_i ∈ [-½, ½]): ``(centre (B, 2), gen (B, 3, 2))`` for
         states x (B, n), the generators being the width, height and thickness edges.
-        Differentiable."""
+        Differentiable. Exact for the affine cameras; under perspective, the zonotope nearest
+        (least squares) the 8 corners' images."""
         L = self.layout
         rw, rh, rd = x[:, L.palm].unbind(-1)
         z = torch.zeros_like(rw)
         box = torch.stack([torch.stack([z, 0.5 * rh, z], -1), torch.stack([rw, z, z], -1),
                            torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)
-        bc = self.camera.to_camera(x[:, L.q], box)[..., :2]  # to_camera is linear in p
-        return bc[:, 0] + x[:, L.t], bc[:, 1:]
+        cam, t, q = self.camera, x[:, L.t], x[:, L.q]
+        if cam.is_perspective:  # the least-squares affine fit to the 8 corners' images
+            sign = box.new_tensor([[i >> k & 1 for k in range(3)] for i in range(8)]) * 2 - 1
+            u = cam.project(t, q, box[:, :1] + 0.5 * sign @ box[:, 1:])  # (B, 8, 2)
+            return u.mean(1), 0.25 * sign.mT @ u
+        bc = cam.to_camera(q, box)[..., :2]  # to_camera is linear in p
+        return bc[:, 0] + t, bc[:, 1:]
 
     def joint_limits(self) -> tuple[Tensor, Tensor]:
         """(J,), (J,) joint limits in radians."""

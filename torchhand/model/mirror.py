@@ -81,7 +81,7 @@ class MirrorParts:
         phi = on_whole_blocks(torch.atan2, (w[..., :2] * b).sum(-1), (v_perp[..., :2] * b).sum(-1))
         delta = -wrap_angle(-2 * phi)  # 2φ to (-π, π], by whole turns
         valid = (a_xy >= self.min_axis_in_image) & (vn > 1e-9)
-        u = model.camera.to_camera(q, p)[..., :2] + x[:, model.layout.t].unsqueeze(1)
+        u = model.camera.project(x[:, model.layout.t], q, p)
         return MirrorAnalysis(ambiguity, delta, valid, u)
 
     def mirror(self, x: Tensor, part: int) -> Tensor:

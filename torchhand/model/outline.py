@@ -90,7 +90,7 @@ class OutlineSamples:
         B, n = x.shape
         t, q = x[:, L.t], x[:, L.q]
         pk_, dpk = model.kinematics.points_and_jacobian(x)
-        u, du = cam.project_jacobian(t, q, pk_, dpk, L.t, L.q)  # (B, P, 2), (B, P, 2, n)
+        u, du, g, dg = cam.project_jacobian(t, q, pk_, dpk, L.t, L.q, magnification=True)
         st, en = self.start.to(dev), self.end.to(dev)
         a, b = u[:, st], u[:, en]  # (B, S, 2)
         da, db = du[:, st], du[:, en]  # (B, S, 2, n)
@@ -106,10 +106,14 @@ class OutlineSamples:
         if finger_scale is not None:
             ht = ht * finger_scale.to(dt).to(dev)[:, None]
         s_img = cam.image_scale(q)[:, None]
-        r = ht * s_img  # (B, S)
         dr = torch.zeros(B, ht.shape[1], n, dtype=dt, device=dev)
         if cam.kind != "orthographic":  # ∂|q|²/∂q = 2q
             dr[..., L.q] = ht[..., None] * 2 * q[:, None, :]
+        if cam.is_perspective:  # times the capsule ends' mean magnification, as the renderer
+            gm, dgm = 0.5 * (g[:, st] + g[:, en]), 0.5 * (dg[:, st] + dg[:, en])
+            dr = dr * gm[..., None] + (ht * s_img)[..., None] * dgm
+            s_img = s_img * gm
+        r = ht * s_img  # (B, S)
         # sides
         c, f, sg = self.side_capsule.to(dev), self.side_f.to(dt).to(dev), \
             self.side_sign.to(dt).to(dev)

@@ -84,9 +84,14 @@ def project_primitives(model: HandModel, x: Tensor) -> Primitives:
     t, q = x[:, L.t], x[:, L.q]
     lk = model.links
     p = model.kinematics.points(x)  # (M, P, 3) palm frame
-    img = model.camera.to_camera(q, p)[..., :2] + t[:, None]  # (M, P, 2)
-    a, b = img[:, lk.start.to(x.device)], img[:, lk.end.to(x.device)]  # (M, S, 2)
-    s = model.camera.image_scale(q)  # (M,)
-    radius = 0.5 * lk.thickness.to(x) * s[:, None]  # (M, S)
+    cam = model.camera
+    st, en = lk.start.to(x.device), lk.end.to(x.device)
+    img = cam.project(t, q, p)  # (M, P, 2)
+    a, b = img[:, st], img[:, en]  # (M, S, 2)
+    s = cam.image_scale(q)[:, None]  # (M, 1)
+    if cam.is_perspective:  # one radius per capsule: its ends' mean magnification
+        g = cam.magnification(q, p)
+        s = s * 0.5 * (g[:, st] + g[:, en])
+    radius = 0.5 * lk.thickness.to(x) * s  # (M, S)
     centre, gen = model.palm_zonotope(x)
     return Primitives(a, b, radius, centre, gen, lk.finger.to(x.device))

@@ -22,11 +22,43 @@ from torch import Tensor
 
 from ..model.hand import HandModel
 
-__all__ = ["fill_mask", "pick_occlusions", "primitive_polygons", "render_masks"]
+__all__ = ["camera_geometry", "fill_mask", "pick_occlusions", "primitive_polygons", "render_masks"]
 
 ARC = 32  # points per half circle of a stadium (radius error < r · 1.3e-3)
 SHIFT = 8  # sub-pixel bits of cv2's fixed-point polygon coordinates
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+def camera_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, ...]:
+    """The model's FK points and palm box points in the camera frame, before translation.
+
+    Args:
+        x: (M, n) states.
+        palm_points: optional (K, 3) points in units of the palm box (x across its width, y
+            from the wrist (0) to the finger bases (1), z through its thickness).
+
+    Returns:
+        ``(points (M, P, 3), box (M, 8 + K, 3), t (M, 2), px_per_model (M,))`` float64: x, y
+        image px about the translation ``t``, z depth in the same px (away from the camera
+        positive, as :meth:`~torchhand.model.camera.Camera.to_camera`); the box's 8 corners
+        first, then ``palm_points``.
+    """
+    x = x.detach()
+    L = model.layout
+    q, t = x[:, L.q].double(), x[:, L.t].double()
+    with torch.no_grad():
+        pts = model.camera.to_camera(q, model.kinematics.points(x).double()).numpy()
+        sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
+        unit = np.stack([sx, sy, sz], -1).reshape(8, 3)
+        if palm_points is not None:
+            unit = np.concatenate([unit, np.asarray(palm_points, np.float64)])
+        box = torch.tensor(unit) * x[:, L.palm].double()[:, None]  # (M, 8 + K, 3)
+        box = model.camera.to_camera(q, box).numpy()
+        qq = (q ** 2).sum(-1).numpy()
+    px_per_model = (np.full_like(qq, model.camera.scale) if model.camera.kind == "orthographic"
+                    else qq)  # weak perspective: |q|²
+    return pts, box, t.numpy(), px_per_model
 
 
 def projected_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | None = None
@@ -35,29 +67,15 @@ def projected_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | No
 
     Args:
         x: (M, n) states.
-        palm_points: optional (K, 3) points in units of the palm box (x across its width, y
-            from the wrist (0) to the finger bases (1), z through its thickness), also
-            projected.
+        palm_points: optional (K, 3) points in units of the palm box (see
+            :func:`camera_geometry`), also projected.
 
     Returns:
         ``(points (M, P, 2), corners (M, 8, 2), px_per_model (M,))`` float64 image
         coordinates, and ``(M, K, 2)`` palm points last where asked for.
     """
-    x = x.detach()
-    L = model.layout
-    q, t = x[:, L.q].double(), x[:, L.t].double()
-    with torch.no_grad():
-        img = (model.camera.to_camera(q, model.kinematics.points(x).double())[..., :2]
-               + t[:, None]).numpy()  # (M, P, 2)
-        sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
-        unit = np.stack([sx, sy, sz], -1).reshape(8, 3)
-        if palm_points is not None:
-            unit = np.concatenate([unit, np.asarray(palm_points, np.float64)])
-        box = torch.tensor(unit) * x[:, L.palm].double()[:, None]  # (M, 8 + K, 3)
-        proj = (model.camera.to_camera(q, box)[..., :2] + t[:, None]).numpy()
-        qq = (q ** 2).sum(-1).numpy()
-    px_per_model = (np.full_like(qq, model.camera.scale) if model.camera.kind == "orthographic"
-                    else qq)  # weak perspective: |q|²
+    pts, box, t, px_per_model = camera_geometry(model, x, palm_points)
+    img, proj = pts[..., :2] + t[:, None], box[..., :2] + t[:, None]
     if palm_points is None:
         return img, proj, px_per_model
     return img, proj[:, :8], px_per_model, proj[:, 8:]

@@ -11,6 +11,9 @@ state), drawn as a different hand would look:
   its projected width), not a sharp hexagon;
 - an optional **forearm** leaves the palm at a narrower wrist and runs ``forearm`` palm
   heights on, out of the image where it is long enough;
+- optionally a **pinhole camera** (focal length ``focal_px``, principal point at the image's
+  centre) instead of the model's weak perspective: nearer parts look larger, finger radii
+  included, and a hand off the optical axis is seen obliquely;
 - the same ±1 px ragged edges and hidden fingers as the primary renderer.
 
 All of it is OpenCV filling at 4× and an area average, per image, as the primary renderer.
@@ -25,8 +28,8 @@ import numpy as np
 from torch import Tensor
 
 from ..model.hand import HandModel
-from .silhouettes import (SHIFT, _ragged, area_threshold, check_hide, fixed_point,
-                          projected_geometry)
+from .silhouettes import (SHIFT, _ragged, area_threshold, camera_geometry, check_hide,
+                          fixed_point, projected_geometry)
 
 __all__ = ["TaperedHand", "render_tapered_masks"]
 
@@ -45,14 +48,25 @@ class TaperedHand:
     """the forearm's width at the wrist, as a fraction of the palm's."""
     thickness: float = 1.0
     """every finger's radius as a multiple of the model's (before the taper)."""
+    focal_px: float = 0.0
+    """a pinhole camera of this focal length (px), its principal point at the image's centre
+    (0: the model's weak perspective). The state places the hand as the weak-perspective
+    camera would at the depth of its origin (the wrist): a point at depth z (px) behind the
+    origin is seen along the ray from the camera's centre, ``f`` in front of the origin's
+    depth, and magnified by ``f / (f + z)``. A webcam's 60-75° across 320 px is 210-280 px;
+    the experiment's hand then stands about 4 palm heights from it."""
 
     def __post_init__(self):
         for name, lo, hi in (("taper", 0, 1.5), ("palm_round", 0, 0.5), ("forearm", 0, 100.0),
-                             ("wrist_width", 0, 2.0), ("thickness", 0.25, 3.0)):
+                             ("wrist_width", 0, 2.0), ("thickness", 0.25, 3.0),
+                             ("focal_px", 0, 1e9)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ValueError(f"TaperedHand.{name}: expected a number in [{lo}, {hi}], "
                                  f"got {v!r}")
+        if 0 < self.focal_px < 20:
+            raise ValueError(f"TaperedHand.focal_px: expected 0 (weak perspective) or at least"
+                             f" 20 px, got {self.focal_px!r}")
 
 
 def _radii(model: HandModel, taper: float) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +129,23 @@ def _rounded_palm(corners: np.ndarray, fraction: float):
     return [(core, core, rho)] + [(q, np.zeros((0, 2)), 0.0) for q in bands]
 
 
+def _pinhole(model: HandModel, x: Tensor, arm: np.ndarray, focal_px: float,
+             centre: tuple[float, float]):
+    """:func:`~torchhand.synth.silhouettes.projected_geometry` (with the forearm's points)
+    through a pinhole camera of focal length ``focal_px`` and principal point ``centre`` (x, y),
+    and each FK point's magnification (M, P) (1 everywhere under weak perspective, focal 0)."""
+    if focal_px == 0:
+        img, corners, ppm, arm_px = projected_geometry(model, x, arm)
+        return img, corners, ppm, arm_px, np.ones(img.shape[:2])
+    pts, box, t, ppm = camera_geometry(model, x, arm)
+    c = np.asarray(centre, np.float64)
+    # a point behind the camera cannot be drawn: keep it just in front
+    k = lambda p: focal_px / np.maximum(focal_px + p[..., 2], 1e-3 * focal_px)  # noqa: E731
+    see = lambda p: c + (t[:, None] - c + p[..., :2]) * k(p)[..., None]  # noqa: E731
+    img, proj = see(pts), see(box)
+    return img, proj[:, :8], ppm, proj[:, 8:], k(pts)
+
+
 def render_tapered_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 320, *,
                          seed: int, look: TaperedHand | None = None, ragged: bool = True,
                          hide: np.ndarray | None = None, supersample: int = 4) -> np.ndarray:
@@ -145,12 +176,14 @@ def render_tapered_masks(model: HandModel, x: Tensor, height: int = 240, width: 
     w = 0.5 * look.wrist_width
     arm = np.array([[-w, 0.1, 0.0], [w, 0.1, 0.0],
                     [1.1 * w, -look.forearm, 0.0], [-1.1 * w, -look.forearm, 0.0]])
-    img, corners, ppm, arm_px = projected_geometry(model, x.reshape(B * T, -1), arm)
+    img, corners, ppm, arm_px, mag = _pinhole(model, x.reshape(B * T, -1), arm, look.focal_px,
+                                              ((width - 1) / 2, (height - 1) / 2))
     lk = model.links
     fa, fb = _radii(model, look.taper)
     r = 0.5 * look.thickness * lk.thickness.numpy() * ppm[:, None]  # (M, S) radius, px
-    a, b = img[:, lk.start.numpy()], img[:, lk.end.numpy()]  # (M, S, 2)
-    ra, rb = r * fa, r * fb
+    s_idx, e_idx = lk.start.numpy(), lk.end.numpy()
+    a, b = img[:, s_idx], img[:, e_idx]  # (M, S, 2)
+    ra, rb = r * fa * mag[:, s_idx], r * fb * mag[:, e_idx]
     d = b - a
     n = np.stack([-d[..., 1], d[..., 0]], -1) / np.maximum(
         np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
