@@ -128,6 +128,23 @@ def test_its_silhouettes_are_opencvs_pinhole_hand(scene):
     assert (iou(soft_weak, weak) > 0.95).all()
 
 
+def test_a_point_at_or_behind_the_camera_stays_finite():
+    """A search's draw can put a fingertip there: it is seen as at a tenth of f, with no slope
+    toward the camera."""
+    cam = pinhole(100.0, (0.0, 0.0))
+    q = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=F64)  # identity: c = p
+    p = torch.tensor([[[10.0, 0.0, -100.0], [10.0, 0.0, -300.0], [10.0, 0.0, -90.0],
+                       [10.0, 0.0, -50.0]]], dtype=F64)
+    t = torch.zeros(1, 2, dtype=F64)
+    dp = torch.eye(3, 9, dtype=F64).expand(1, 4, 3, 9).clone()  # p's entries as x[0:3]
+    u, J, g, dg = cam.project_jacobian(t, q, p, dp, slice(3, 5), slice(5, 9),
+                                       magnification=True)
+    assert torch.isfinite(u).all() and torch.isfinite(J).all()
+    assert_close(g[0], torch.tensor([10.0, 10.0, 10.0, 2.0], dtype=F64))
+    assert (dg[0, :3] == 0).all() and dg[0, 3, 2] != 0
+    assert_close(u[0, :, 0], 10.0 * g[0])
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(kind="perspective"), "focal_px"),
     (dict(kind="perspective", focal_px=-3.0), "focal_px"),

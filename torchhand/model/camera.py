@@ -13,6 +13,9 @@ Convention:
     offset ``c = R(q) p`` (px) lies ``c_z`` behind the origin, is magnified by
     ``g = 1 / (1 + c_z / f)`` and seen at ``pp + (t - pp + c_xy) g``: the exact pinhole of focal
     length ``f`` (px) and principal point ``pp``. As ``f`` grows it becomes weak perspective.
+    A point within a tenth of ``f`` of the camera's plane, or behind it (where a search's draw
+    can put a fingertip, not a hand), is seen as if a tenth of ``f`` in front of it: finite,
+    and with no slope toward the camera.
 """
 
 from __future__ import annotations
@@ -59,6 +62,9 @@ def rotate_jacobian_q(q: Tensor, p: Tensor) -> Tensor:
     dv = 2 * (-p.unsqueeze(-1) * v.unsqueeze(-2) + vp * eye + v.unsqueeze(-1) * p.unsqueeze(-2)
               - w[..., None] * skew)
     return torch.cat([dw.unsqueeze(-1), dv], -1)  # (B, P, 3, 4)
+
+
+_NEAREST = 0.1  # the perspective camera's nearest depth, as a fraction of its focal length
 
 
 @dataclass(frozen=True)
@@ -121,11 +127,16 @@ class Camera:
             c = c * (self.scale / (q * q).sum(-1))[:, None, None]
         return c
 
+    def _gain(self, cz: Tensor) -> Tensor:
+        """The magnification ``1 / (1 + c_z / f)`` of depths cz (B, P), at most 10 (see the
+        module docstring)."""
+        return 1.0 / (1.0 + cz / self.focal_px).clamp(min=_NEAREST)
+
     def _seen(self, t: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Perspective: ``(u (B, P, 2), g (B, P), w (B, P, 2))`` for offsets c (B, P, 3), with
         ``w = t - pp + c_xy`` and the magnification ``g``."""
         pp = c.new_tensor(self.principal_point)
-        g = 1.0 / (1.0 + c[..., 2] / self.focal_px)
+        g = self._gain(c[..., 2])
         w = c[..., :2] + (t - pp).unsqueeze(1)
         return pp + w * g[..., None], g, w
 
@@ -141,7 +152,7 @@ class Camera:
         each point (1 but for the perspective camera): q (B, 4), p (B, P, 3)."""
         if not self.is_perspective:
             return p.new_ones(p.shape[:2])
-        return 1.0 / (1.0 + rotate(q, p)[..., 2] / self.focal_px)
+        return self._gain(rotate(q, p)[..., 2])
 
     def project_jacobian(self, t: Tensor, q: Tensor, p: Tensor, dp_dx: Tensor,
                          t_sl: slice, q_sl: slice, magnification: bool = False
@@ -178,6 +189,7 @@ class Camera:
             return u, du, p.new_ones(p.shape[:2]), p.new_zeros(p.shape[:2] + du.shape[-1:])
         # u = pp + w g with w = t - pp + c_xy (du's first rows) and g = 1 / (1 + c_z / f)
         u, g, w = self._seen(t, c)
-        dg = du[..., 2, :] * (-(g * g) / self.focal_px)[..., None]  # (B, P, n)
+        slope = torch.where(g < 1 / _NEAREST, -(g * g) / self.focal_px, 0.0)
+        dg = du[..., 2, :] * slope[..., None]  # (B, P, n)
         J = du[..., :2, :] * g[..., None, None] + w[..., None] * dg[..., None, :]
         return (u, J, g, dg) if magnification else (u, J)
