@@ -28,6 +28,12 @@ focal_px: 0.0
 # with focal_px: the pinhole's principal point [x, y] px; null: each mask sequence's image
 # centre ((W - 1) / 2, (H - 1) / 2). Keypoint input needs it given.
 principal_point: null
+# keypoint input from an unknown camera: each sequence is fitted with each of these focal
+# lengths (px; 0: weak perspective), e.g. [0, 500, 350, 250, 180], and keeps the fit whose
+# keypoints lie nearest its own (RMS from frame 10 on); focal_px is then not used. Needs
+# principal_point. Mask input refuses it: its silhouette energies do not tell the focal
+# lengths apart.
+focal_candidates_px: []
 # which input of a sequence to fit: "auto" (keypoints where a file has them, else its masks),
 # "keypoints" or "masks" (a file without it fails).
 use: auto

@@ -144,6 +144,16 @@ def test_a_pinhole_camera_from_the_config(tmp_path, capsys):
                       "--set", "focal_px=200", "--set", "principal_point=[79.5, 59.5]",
                       "--quiet")
     assert rc == 0, se
+    # an unknown camera: keypoints choose among focal lengths, masks refuse it
+    auto = ["--set", "focal_candidates_px=[0, 200]", "--set", "principal_point=[79.5, 59.5]",
+            "--quiet", *FAST]
+    rc, so, se = _run(capsys, "fit", str(d / "kp_only.npz"), "--out", str(tmp_path / "auto"),
+                      *auto)
+    assert rc == 0, se
+    assert load_result(tmp_path / "auto" / "kp_only.npz")["focal_px"] in (0.0, 200.0)
+    rc, so, se = _run(capsys, "fit", str(d / "seq_00000.npz"), "--out", str(tmp_path / "am"),
+                      "--use", "masks", *auto)
+    assert rc == 1 and "focal_candidates_px is for keypoint input" in se
 
 
 def _one_line_error(capsys, *argv, rc_expected=1) -> str:

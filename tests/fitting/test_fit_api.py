@@ -136,3 +136,70 @@ def test_filtering_only_the_keypoint_rows_equals_hiding_the_others():
     torch.testing.assert_close(sub.log_likelihood, full.log_likelihood, rtol=1e-10, atol=1e-8)
     with pytest.raises(ValueError, match="rows"):
         ConstrainedEKF(m, cfg, rows=torch.tensor([0, 999]))
+
+
+# ------------------------------------------------------------------- an unknown camera's focal
+PP = (159.5, 119.5)
+
+
+def _pinhole_data(f: float, B: int = 6, T: int = 30):
+    """two_finger in the silhouette experiment's view, keypoints through a pinhole of focal
+    length f (0: weak perspective) plus 1 px noise."""
+    from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
+    from torchhand.model import Camera
+
+    m = load_model("two_finger")
+    x = synthesize_motion(m, m.rough_shape().expand(B, -1), T, torch.Generator().manual_seed(5),
+                          experiment_motion(SilhouetteExperiment()))
+    cam = m if f == 0 else m.with_camera(Camera("perspective", focal_px=f, principal_point=PP))
+    kp = cam.keypoints_2d(x.reshape(B * T, -1)).reshape(B, T, -1, 2)
+    return m, x, kp + torch.randn(kp.shape, generator=torch.Generator().manual_seed(6),
+                                  dtype=kp.dtype)
+
+
+@pytest.mark.parametrize("f_true", [0.0, 250.0])
+def test_focal_candidates_keep_the_camera_that_fits_and_its_fit(f_true):
+    from torchhand.model import Camera
+
+    m, x, kp = _pinhole_data(f_true)
+    cfg = FitConfig(principal_point=PP, focal_candidates_px=(0.0, 250.0))
+    out = fit(keypoints=kp, model=m, config=cfg)
+    assert out.focal_px.shape == (6,) and (out.focal_px == f_true).sum() >= 5
+    # each sequence's result is the fit under the camera it kept, bit for bit
+    for f in (0.0, 250.0):
+        cam = Camera() if f == 0 else Camera("perspective", focal_px=f, principal_point=PP)
+        alone = fit(keypoints=kp, model=m.with_camera(cam), config=FitConfig())
+        kept = out.focal_px == f
+        assert torch.equal(out.mean[kept], alone.mean[kept])
+        assert torch.equal(out.keypoints[kept], alone.keypoints[kept])
+    # and does not depend on the batch
+    two = fit(keypoints=kp[2:4], model=m, config=cfg)
+    assert torch.equal(two.focal_px, out.focal_px[2:4]) and torch.equal(two.mean, out.mean[2:4])
+    assert out.arrays(0)["focal_px"].shape == ()
+
+
+def test_focal_candidates_beat_weak_perspective_on_a_near_camera():
+    m, x, kp = _pinhole_data(250.0)
+    L = m.layout
+    err = lambda o: (o.mean[:, 10:, L.theta] - x[:, 10:, L.theta]).pow(2).mean().sqrt()  # noqa
+    weak = fit(keypoints=kp, model=m, config=FitConfig())
+    chosen = fit(keypoints=kp, model=m, config=FitConfig(
+        principal_point=PP, focal_candidates_px=(0.0, 500.0, 250.0, 180.0)))
+    assert err(chosen) < 0.8 * err(weak)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(focal_candidates_px=(0.0, 250.0)), "principal_point"),
+    (dict(focal_candidates_px=(-1.0,), principal_point=PP), "focal_candidates_px"),
+    (dict(focal_candidates_px=(250.0, 250.0), principal_point=PP), "distinct"),
+    (dict(focal_px=-5.0), "focal_px"),
+    (dict(principal_point=(1.0, float("inf"))), "principal_point")])
+def test_bad_camera_settings_say_which(kw, match):
+    with pytest.raises(ValueError, match=match):
+        FitConfig(**kw)
+
+
+def test_focal_candidates_refuse_masks():
+    masks = torch.zeros(1, 2, 40, 40, dtype=torch.uint8)
+    with pytest.raises(ValueError, match="keypoint input only"):
+        fit(masks=masks, config=FitConfig(principal_point=PP, focal_candidates_px=(0.0, 250.0)))

@@ -8,6 +8,7 @@ palm landmarks, :mod:`.keypoints`); masks through the whole silhouette pipeline
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,6 +19,7 @@ from torch import Tensor
 from ..core import check_shape
 from ..io.config import FitConfig
 from ..io.results import PARTIAL, PRUNED, REJECTED, SPAWNED, UNOBSERVED
+from ..model.camera import Camera
 from ..model.hand import HandModel, load_model
 from ..track import SilhouetteTracker
 from ..tracker.hypotheses import MultiHypothesisEKF
@@ -47,6 +49,8 @@ class FitOutput:
     # factor (large hands; PipelineConfig.resample_beyond)
     coarse_grid_scale: Tensor | None = None  # (B,) silhouette fits: the coarse grid's scale
     # (finer for small hands)
+    focal_px: Tensor | None = None  # (B,) keypoint fits with focal_candidates_px: the focal
+    # length each sequence kept (0: weak perspective)
 
     @property
     def shape(self) -> Tensor:
@@ -62,7 +66,7 @@ class FitOutput:
         for k in ("cov", "finger_scale", "finger_width_ratio"):
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)[i, :T].cpu().numpy()
-        for k in ("resampled", "coarse_grid_scale"):  # one number per sequence
+        for k in ("resampled", "coarse_grid_scale", "focal_px"):  # one number per sequence
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)[i].cpu().numpy()
         out["names"] = np.array(self.names)
@@ -119,10 +123,16 @@ def fit(masks=None, keypoints=None, visible=None, *, model: str | HandModel = "t
         if vis is None:
             vis = torch.ones(kp.shape[:-1], dtype=torch.bool)
         check_shape(vis, "B T K", name="visible", dims=dict(zip("BTK", kp.shape[:3])))
+        if cfg.focal_candidates_px:
+            return _fit_keypoints_focal(m, kp, vis, cfg)
         return _fit_keypoints(m, kp, vis, cfg)
     mk = _batched(_as_tensor(masks, "masks"), "B T H W", "masks")
     if mk is None:
         raise ValueError("fit: expected masks and/or keypoints, got neither")
+    if cfg.focal_candidates_px:
+        raise ValueError("config.focal_candidates_px: keypoint input only (the silhouette "
+                         "energies do not tell the focal lengths apart); expected focal_px for "
+                         "masks")
     return _fit_masks(m, mk, cfg, progress)
 
 
@@ -166,6 +176,33 @@ def _fit_keypoints(m: HandModel, kp: Tensor, vis: Tensor, cfg: FitConfig) -> Fit
         for k in ("mean", "std", "keypoints", "hypotheses", "flags", "cov"):
             if getattr(out, k) is not None:
                 setattr(out, k, getattr(out, k)[:1].clone())
+    return out
+
+
+def _fit_keypoints_focal(m: HandModel, kp: Tensor, vis: Tensor, cfg: FitConfig) -> FitOutput:
+    """:func:`_fit_keypoints` under each of ``cfg.focal_candidates_px``; each sequence keeps
+    the fit whose projected keypoints lie nearest its own (RMS over the visible ones from frame
+    10 on, or the second half of a shorter sequence). A sequence's choice and result do not
+    depend on the others: each candidate's fit is batched as any fit is."""
+    T = kp.shape[1]
+    first = min(10, T // 2)
+    seen = (vis & torch.isfinite(kp).all(-1))[:, first:]
+    fits, cost = [], []
+    for f in cfg.focal_candidates_px:
+        cam = Camera() if f == 0 else Camera("perspective", focal_px=float(f),
+                                             principal_point=tuple(cfg.principal_point))
+        out = _fit_keypoints(m.with_camera(cam), kp, vis, cfg)
+        d2 = (out.keypoints[:, first:].double() - kp[:, first:].double()).pow(2).sum(-1)
+        c = torch.where(seen, d2, 0.0).sum((1, 2)) / seen.sum((1, 2)).clamp(min=1)
+        fits.append(out)
+        cost.append(torch.where(torch.isfinite(c), c, math.inf))
+    pick = torch.stack(cost).argmin(0)  # (B,) the first of equal ones
+    out = fits[0]
+    for k in ("mean", "std", "keypoints", "hypotheses", "flags", "cov"):
+        if getattr(out, k) is not None:
+            v = torch.stack([getattr(o, k) for o in fits])  # (C, B, ...)
+            setattr(out, k, v[pick, torch.arange(len(pick))])
+    out.focal_px = torch.tensor(cfg.focal_candidates_px, dtype=torch.float64)[pick]
     return out
 
 

@@ -200,7 +200,14 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
 
 def _with_camera(model, config: FitConfig, key: tuple):
     """``model`` seen through ``config``'s pinhole camera (if it has one) for a group of
-    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W)``)."""
+    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W)``). With
+    ``focal_candidates_px`` the fit itself tries each camera (keypoints only)."""
+    if config.focal_candidates_px:
+        if key[0] == "masks":
+            raise InputError("focal_candidates_px is for keypoint input (the silhouette "
+                             "energies do not tell the focal lengths apart); expected focal_px "
+                             "for masks")
+        return model
     if not config.focal_px:
         return model
     pp = config.principal_point

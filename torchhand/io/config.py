@@ -82,6 +82,12 @@ class FitConfig:
     principal_point: tuple[float, float] | None = None
     """with ``focal_px``: the pinhole's principal point (x, y) px; null: each mask sequence's
     image centre ``((W - 1) / 2, (H - 1) / 2)``. Keypoint input needs it given."""
+    focal_candidates_px: tuple[float, ...] = ()
+    """keypoint input from an unknown camera: each sequence is fitted with each of these focal
+    lengths (px; 0: weak perspective), e.g. ``[0, 500, 350, 250, 180]``, and keeps the fit
+    whose keypoints lie nearest its own (RMS from frame 10 on); ``focal_px`` is then not used.
+    Needs ``principal_point``. Mask input refuses it: its silhouette energies do not tell the
+    focal lengths apart."""
     use: str = "auto"
     """which input of a sequence to fit: ``"auto"`` (keypoints where a file has them, else its
     masks), ``"keypoints"`` or ``"masks"`` (a file without it fails)."""
@@ -113,6 +119,14 @@ class FitConfig:
                 for v in pp)):
             raise ValueError(f"FitConfig.principal_point: expected null or (x, y) px, got "
                              f"{pp!r}")
+        fc = self.focal_candidates_px
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < math.inf
+                   for v in fc) or len(set(fc)) != len(fc):
+            raise ValueError(f"FitConfig.focal_candidates_px: expected distinct focal lengths "
+                             f">= 0 px (0: weak perspective), got {list(fc)!r}")
+        if fc and pp is None:
+            raise ValueError("FitConfig.focal_candidates_px: needs principal_point ([x, y] px) "
+                             "too: keypoints carry no image size to take its centre from")
         if self.use not in ("auto", "keypoints", "masks"):
             raise ValueError(f"FitConfig.use: expected 'auto', 'keypoints' or 'masks', got "
                              f"{self.use!r}")

@@ -24,6 +24,8 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
                                 silhouette fits: the factor the masks were resampled by (large
                                 hands; estimates are in the input's pixels), the coarse grid's
                                 pixels per (resampled) pixel (finer for small hands)
+    focal_px ()                 keypoint fits with focal_candidates_px: the focal length the
+                                sequence kept (0: weak perspective)
 """
 
 from __future__ import annotations
