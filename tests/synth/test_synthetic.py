@@ -232,3 +232,25 @@ def test_flexion_fraction_keeps_the_fingers_near_straight(name):
                                atol=1e-12)  # the same draws: abductions as before
     with pytest.raises(ValueError, match="flexion_fraction"):
         synthesize_motion(m, shapes(m, 2), 5, torch.Generator(), Motion(flexion_fraction=0.0))
+
+
+def test_a_synthetic_data_set_through_a_pinhole(tmp_path):
+    """``focal_px``: keypoints and masks seen through the pinhole (principal point the image's
+    centre); the same hands as without it, so the masks and keypoints differ only by it."""
+    from torchhand.model import Camera
+    from torchhand.synth.dataset import SynthSettings, write_synthetic_dataset
+
+    kw = dict(sequences=2, frames=3, masks=True, size=(120, 160), keypoint_noise_px=0.0)
+    weak = write_synthetic_dataset(tmp_path / "weak", SynthSettings(**kw))
+    pin = write_synthetic_dataset(tmp_path / "pin", SynthSettings(**kw, focal_px=150.0))
+    m = torchhand.load_model("two_finger")
+    cam = m.with_camera(Camera("perspective", focal_px=150.0, principal_point=(79.5, 59.5)))
+    for a, b in zip(weak, pin):
+        a, b = np.load(a), np.load(b)
+        np.testing.assert_array_equal(a["truth_mean"], b["truth_mean"])
+        want = cam.keypoints_2d(torch.from_numpy(b["truth_mean"])).numpy()
+        np.testing.assert_allclose(b["truth_keypoints"], want, atol=1e-9)
+        assert np.abs(b["truth_keypoints"] - a["truth_keypoints"]).max() > 2.0
+        assert (a["masks"] != b["masks"]).sum() > 50 and b["masks"].sum() > 300
+    with pytest.raises(ValueError, match="focal_px"):
+        SynthSettings(focal_px=5.0)

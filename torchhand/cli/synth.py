@@ -25,13 +25,17 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--size", type=int, nargs=2, metavar=("H", "W"), default=(240, 320),
                     help="mask size in pixels")
     ap.add_argument("--noise", type=float, default=1.0, help="keypoint noise std (px)")
+    ap.add_argument("--focal-px", type=float, default=0.0, metavar="F",
+                    help="see the hands through a pinhole of focal length F px, principal "
+                         "point the image's centre (%(default)s: weak perspective; a webcam's "
+                         "is about 0.8 x the image width)")
     ap.add_argument("--quiet", action="store_true", help="no progress output")
 
 
 def run(args: argparse.Namespace) -> int:
     s = SynthSettings(model=args.model, sequences=args.sequences, frames=args.frames,
                       seed=args.seed, masks=args.masks, size=tuple(args.size),
-                      keypoint_noise_px=args.noise)
+                      keypoint_noise_px=args.noise, focal_px=args.focal_px)
     p = say(args)
     paths = write_synthetic_dataset(args.out, s, progress=lambda d, n: p(f"synth: {d}/{n}"))
     print(f"wrote {len(paths)} sequences to {args.out}")

@@ -5,6 +5,10 @@
 and the truth ``truth_mean (T, n)``, ``truth_names (n,)``, ``truth_keypoints (T, K, 2)``
 (noise-free). ``OUT/dataset.json`` lists the sequences and settings. Each sequence's hand has
 its own size (the rough shape times a factor in ``1 ± size_spread``) and its own motion.
+With ``focal_px`` both are seen through a pinhole of that focal length, its principal point at
+the image's centre (:class:`~torchhand.model.Camera` ``"perspective"``; the masks by
+:func:`~torchhand.synth.render_tapered_masks` with neither taper nor rounding, the primary
+renderer's hand through the pinhole).
 """
 
 from __future__ import annotations
@@ -18,10 +22,12 @@ import numpy as np
 import torch
 
 from ..io.results import atomic_write_text, save_npz
+from ..model.camera import Camera
 from ..model.hand import HandModel, load_model
 from .rotation import axis_angle_to_quat, quat_mul
 from .sequences import Motion, synthesize_motion
 from .silhouettes import render_masks
+from .tapered import TaperedHand, render_tapered_masks
 
 __all__ = ["SynthSettings", "write_synthetic_dataset", "dataset_motion"]
 
@@ -38,6 +44,9 @@ class SynthSettings:
     size_spread: float = 0.06
     yaw_deg: float = 45.0
     scale: float = 0.8
+    focal_px: float = 0.0
+    """a pinhole camera's focal length (px), principal point the image's centre; 0: weak
+    perspective."""
 
     def __post_init__(self):
         for k in ("sequences", "frames"):
@@ -49,6 +58,11 @@ class SynthSettings:
         if not (self.keypoint_noise_px >= 0 and 0 <= self.size_spread < 0.5):
             raise ValueError(f"keypoint_noise_px >= 0 and 0 <= size_spread < 0.5 expected, got "
                              f"{self.keypoint_noise_px!r}, {self.size_spread!r}")
+        f = self.focal_px
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (
+                f == 0 or 20 <= f < math.inf):
+            raise ValueError(f"focal_px: expected 0 (weak perspective) or a focal length >= 20 "
+                             f"px, got {f!r}")
 
 
 def dataset_motion(s: SynthSettings) -> Motion:
@@ -80,6 +94,9 @@ def write_synthetic_dataset(out: str | Path, settings: SynthSettings = SynthSett
     """Write the data set; returns the sequence files. ``progress(done, total)`` per chunk."""
     s = settings
     model = load_model(s.model)
+    H, W = s.size
+    seen = model if not s.focal_px else model.with_camera(Camera(
+        "perspective", focal_px=float(s.focal_px), principal_point=((W - 1) / 2, (H - 1) / 2)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     g = torch.Generator().manual_seed(s.seed)
@@ -93,10 +110,15 @@ def write_synthetic_dataset(out: str | Path, settings: SynthSettings = SynthSett
         c1 = min(c0 + chunk, s.sequences)
         x = synthesize_motion(model, shapes[c0:c1], s.frames, g, motion)  # (b, T, n)
         b = c1 - c0
-        kp = model.keypoints_2d(x.reshape(b * s.frames, -1)).reshape(b, s.frames, -1, 2)
+        kp = seen.keypoints_2d(x.reshape(b * s.frames, -1)).reshape(b, s.frames, -1, 2)
         noisy = kp + s.keypoint_noise_px * torch.randn(kp.shape, generator=g,
                                                        dtype=torch.float64)
-        masks = render_masks(model, x, *s.size, seed=s.seed + c0) if s.masks else None
+        masks = None
+        if s.masks and s.focal_px:
+            masks = render_tapered_masks(model, x, H, W, seed=s.seed + c0, look=TaperedHand(
+                taper=0.0, palm_round=0.0, focal_px=float(s.focal_px)))
+        elif s.masks:
+            masks = render_masks(model, x, H, W, seed=s.seed + c0)
         for i in range(b):
             arrays = {"keypoints": noisy[i].numpy(),
                       "visible": np.ones(kp.shape[1:3], dtype=bool),
