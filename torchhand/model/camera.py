@@ -147,6 +147,14 @@ class Camera:
             return self._seen(t, c)[0]
         return c[..., :2] + t.unsqueeze(1)
 
+    def project_magnified(self, t: Tensor, q: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`project` and :meth:`magnification` together: ``(u (B, P, 2), g (B, P))``."""
+        c = self.to_camera(q, p)
+        if self.is_perspective:
+            u, g, _ = self._seen(t, c)
+            return u, g
+        return c[..., :2] + t.unsqueeze(1), p.new_ones(p.shape[:2])
+
     def magnification(self, q: Tensor, p: Tensor) -> Tensor:
         """(B, P) how much larger than at the origin's depth the camera sees a small part at
         each point (1 but for the perspective camera): q (B, 4), p (B, P, 3)."""

@@ -47,6 +47,11 @@ class LinkTable:
         return len(self.names)
 
 
+# the box's 8 corners as ± its 3 edges (rows (σ_w, σ_h, σ_d), σ = ±1)
+_CORNER_SIGNS = torch.tensor([[i >> k & 1 for k in range(3)] for i in range(8)],
+                             dtype=torch.float64) * 2 - 1
+
+
 class HandModel:
     """An articulated hand: parameter layout, constraint rows, FK and the observation model.
 
@@ -124,7 +129,7 @@ class HandModel:
                            torch.stack([z, rh, z], -1), torch.stack([z, z, rd], -1)], 1)
         cam, t, q = self.camera, x[:, L.t], x[:, L.q]
         if cam.is_perspective:  # the least-squares affine fit to the 8 corners' images
-            sign = box.new_tensor([[i >> k & 1 for k in range(3)] for i in range(8)]) * 2 - 1
+            sign = _CORNER_SIGNS.to(box)
             u = cam.project(t, q, box[:, :1] + 0.5 * sign @ box[:, 1:])  # (B, 8, 2)
             return u.mean(1), 0.25 * sign.mT @ u
         bc = cam.to_camera(q, box)[..., :2]  # to_camera is linear in p

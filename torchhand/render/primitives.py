@@ -86,11 +86,10 @@ def project_primitives(model: HandModel, x: Tensor) -> Primitives:
     p = model.kinematics.points(x)  # (M, P, 3) palm frame
     cam = model.camera
     st, en = lk.start.to(x.device), lk.end.to(x.device)
-    img = cam.project(t, q, p)  # (M, P, 2)
+    img, g = cam.project_magnified(t, q, p)  # (M, P, 2), (M, P)
     a, b = img[:, st], img[:, en]  # (M, S, 2)
     s = cam.image_scale(q)[:, None]  # (M, 1)
     if cam.is_perspective:  # one radius per capsule: its ends' mean magnification
-        g = cam.magnification(q, p)
         s = s * 0.5 * (g[:, st] + g[:, en])
     radius = 0.5 * lk.thickness.to(x) * s  # (M, S)
     centre, gen = model.palm_zonotope(x)
