@@ -50,7 +50,9 @@ def test_it_is_the_ray_through_the_camera_centre(scene):
     ray = c - eye
     hit = eye[:2] + ray[..., :2] * (f / ray[..., 2])[..., None]
     assert_close(cam.project(t, q, p), hit, rtol=0, atol=1e-10)
-    assert_close(cam.magnification(q, p), f / ray[..., 2], rtol=1e-13, atol=0)
+    u, g = cam.project_magnified(t, q, p)
+    assert_close(u, hit, rtol=0, atol=1e-10)
+    assert_close(g, f / ray[..., 2], rtol=1e-13, atol=0)
     # the origin is seen at t with the weak-perspective scale
     assert_close(cam.project(t, q, torch.zeros_like(p[:, :1])), t[:, None], rtol=0, atol=1e-12)
 

@@ -45,7 +45,7 @@ import torch
 from torch import Tensor
 
 from ..core import wrap_angle
-from ..model.camera import Camera
+from ..model.camera import camera_for
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
 from ..synth import (Motion, TaperedHand, pick_occlusions, render_masks,
@@ -227,8 +227,7 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         seen = model
         if exp.known_camera:
             h, w = masks.shape[-2:]
-            seen = model.with_camera(Camera("perspective", focal_px=exp.look.focal_px,
-                                            principal_point=((w - 1) / 2, (h - 1) / 2)))
+            seen = model.with_camera(camera_for(exp.look.focal_px, ((w - 1) / 2, (h - 1) / 2)))
         tracker = SilhouetteTracker(seen, exp.pipeline)
         t0 = time.perf_counter()
         track = tracker.track(torch.from_numpy(masks), progress=(

@@ -19,7 +19,7 @@ from torch import Tensor
 from ..core import check_shape
 from ..io.config import FitConfig
 from ..io.results import PARTIAL, PRUNED, REJECTED, SPAWNED, UNOBSERVED
-from ..model.camera import Camera
+from ..model.camera import camera_for
 from ..model.hand import HandModel, load_model
 from ..track import SilhouetteTracker
 from ..tracker.hypotheses import MultiHypothesisEKF
@@ -189,9 +189,7 @@ def _fit_keypoints_focal(m: HandModel, kp: Tensor, vis: Tensor, cfg: FitConfig) 
     seen = (vis & torch.isfinite(kp).all(-1))[:, first:]
     fits, cost = [], []
     for f in cfg.focal_candidates_px:
-        cam = Camera() if f == 0 else Camera("perspective", focal_px=float(f),
-                                             principal_point=tuple(cfg.principal_point))
-        out = _fit_keypoints(m.with_camera(cam), kp, vis, cfg)
+        out = _fit_keypoints(m.with_camera(camera_for(f, cfg.principal_point)), kp, vis, cfg)
         d2 = (out.keypoints[:, first:].double() - kp[:, first:].double()).pow(2).sum(-1)
         c = torch.where(seen, d2, 0.0).sum((1, 2)) / seen.sum((1, 2)).clamp(min=1)
         fits.append(out)

@@ -27,7 +27,7 @@ import torch
 from ..io.config import FitConfig, config_hash, dump_config, load_config
 from ..io.inputs import InputError, Sequence, SequenceSource, discover
 from ..io.results import read_summary, save_npz, write_summary
-from ..model.camera import Camera
+from ..model.camera import camera_for
 from ..model.hand import load_model
 from .api import fit
 
@@ -217,8 +217,7 @@ def _with_camera(model, config: FitConfig, key: tuple):
                              "image size to take its centre from; expected principal_point: "
                              "[x, y]")
         pp = ((key[2] - 1) / 2, (key[1] - 1) / 2)
-    return model.with_camera(Camera("perspective", focal_px=float(config.focal_px),
-                                    principal_point=tuple(pp)))
+    return model.with_camera(camera_for(config.focal_px, pp))
 
 
 @dataclass

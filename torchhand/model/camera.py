@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["Camera", "rotate", "rotate_jacobian_q", "quat_rotation_matrix"]
+__all__ = ["Camera", "camera_for", "rotate", "rotate_jacobian_q", "quat_rotation_matrix"]
 
 
 def quat_rotation_matrix(q: Tensor) -> Tensor:
@@ -148,19 +148,14 @@ class Camera:
         return c[..., :2] + t.unsqueeze(1)
 
     def project_magnified(self, t: Tensor, q: Tensor, p: Tensor) -> tuple[Tensor, Tensor]:
-        """:meth:`project` and :meth:`magnification` together: ``(u (B, P, 2), g (B, P))``."""
+        """:meth:`project` and each point's magnification: ``(u (B, P, 2), g (B, P))``, ``g``
+        how much larger than at the origin's depth the camera sees a small part there (1 but
+        for the perspective camera)."""
         c = self.to_camera(q, p)
         if self.is_perspective:
             u, g, _ = self._seen(t, c)
             return u, g
         return c[..., :2] + t.unsqueeze(1), p.new_ones(p.shape[:2])
-
-    def magnification(self, q: Tensor, p: Tensor) -> Tensor:
-        """(B, P) how much larger than at the origin's depth the camera sees a small part at
-        each point (1 but for the perspective camera): q (B, 4), p (B, P, 3)."""
-        if not self.is_perspective:
-            return p.new_ones(p.shape[:2])
-        return self._gain(rotate(q, p)[..., 2])
 
     def project_jacobian(self, t: Tensor, q: Tensor, p: Tensor, dp_dx: Tensor,
                          t_sl: slice, q_sl: slice, magnification: bool = False
@@ -170,7 +165,8 @@ class Camera:
         Args:
             t: (B, 2); q: (B, 4); p: (B, P, 3); dp_dx: (B, P, 3, n) from the kinematics.
             t_sl, q_sl: where t and q sit in the state.
-            magnification: also return :meth:`magnification` and its Jacobian.
+            magnification: also return each point's magnification (:meth:`project_magnified`)
+                and its Jacobian.
 
         Returns:
             ``(u (B, P, 2), du_dx (B, P, 2, n))``, and ``(g (B, P), dg_dx (B, P, n))`` after
@@ -201,3 +197,12 @@ class Camera:
         dg = du[..., 2, :] * slope[..., None]  # (B, P, n)
         J = du[..., :2, :] * g[..., None, None] + w[..., None] * dg[..., None, :]
         return (u, J, g, dg) if magnification else (u, J)
+
+
+def camera_for(focal_px: float, principal_point: tuple[float, float]) -> Camera:
+    """The weak-perspective camera for ``focal_px`` 0, else the pinhole of that focal length
+    and principal point ``(x, y)`` (px)."""
+    if not focal_px:
+        return Camera()
+    return Camera("perspective", focal_px=float(focal_px),
+                  principal_point=(float(principal_point[0]), float(principal_point[1])))

@@ -90,7 +90,9 @@ class OutlineSamples:
         B, n = x.shape
         t, q = x[:, L.t], x[:, L.q]
         pk_, dpk = model.kinematics.points_and_jacobian(x)
-        u, du, g, dg = cam.project_jacobian(t, q, pk_, dpk, L.t, L.q, magnification=True)
+        # (the magnification only where it is not 1 everywhere)
+        u, du, *mag = cam.project_jacobian(t, q, pk_, dpk, L.t, L.q,
+                                           magnification=cam.is_perspective)
         st, en = self.start.to(dev), self.end.to(dev)
         a, b = u[:, st], u[:, en]  # (B, S, 2)
         da, db = du[:, st], du[:, en]  # (B, S, 2, n)
@@ -110,6 +112,7 @@ class OutlineSamples:
         if cam.kind != "orthographic":  # ∂|q|²/∂q = 2q
             dr[..., L.q] = ht[..., None] * 2 * q[:, None, :]
         if cam.is_perspective:  # times the capsule ends' mean magnification, as the renderer
+            g, dg = mag
             gm, dgm = 0.5 * (g[:, st] + g[:, en]), 0.5 * (dg[:, st] + dg[:, en])
             dr = dr * gm[..., None] + (ht * s_img)[..., None] * dgm
             s_img = s_img * gm

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from ..io.results import atomic_write_text, save_npz
-from ..model.camera import Camera
+from ..model.camera import camera_for
 from ..model.hand import HandModel, load_model
 from .rotation import axis_angle_to_quat, quat_mul
 from .sequences import Motion, synthesize_motion
@@ -95,8 +95,7 @@ def write_synthetic_dataset(out: str | Path, settings: SynthSettings = SynthSett
     s = settings
     model = load_model(s.model)
     H, W = s.size
-    seen = model if not s.focal_px else model.with_camera(Camera(
-        "perspective", focal_px=float(s.focal_px), principal_point=((W - 1) / 2, (H - 1) / 2)))
+    seen = model.with_camera(camera_for(s.focal_px, ((W - 1) / 2, (H - 1) / 2)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     g = torch.Generator().manual_seed(s.seed)
