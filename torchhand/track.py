@@ -54,7 +54,7 @@ _WIDTH_WINDOW = 64  # frames whose protrusion widths set a sequence's finger thi
 def _default_tracker() -> TrackerConfig:
     return TrackerConfig(hypotheses=4, min_line_px=10.0, init_angle_std_deg=12.0,
                          accel_std_deg=2.5, init_quat_std=0.05, init_translation_std=4.0,
-                         reject_below=4.0, report_truncated=True)
+                         reject_below=4.0, report_truncated=True, velocity_keep=0.5)
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,9 @@ keypoints:
   scale_std: 0.002
   # degrees per frame², white angular acceleration (digest: the type-2 knowledge).
   accel_std_deg: 2.0
+  # the fraction of each joint velocity kept from one frame to the next (1: constant
+  # velocity).
+  velocity_keep: 1.0
   # Gauss-Newton iterations of the update (1 = the EKF; more = iterated EKF, which relinearises
   # at the corrected mean and keeps the covariance honest when the prior is wide).
   iterations: 2

@@ -86,6 +86,30 @@ def test_process_model(model):
                  rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("keep", [1.0, 0.5, 0.0])
+def test_the_prediction_is_the_dense_transition(model, keep):
+    """``predict`` (F applied entry-wise) equals F x and F P Fᵀ + U with the dense
+    ``transition_matrix`` (float64): with ``velocity_keep`` ρ, θ̇ ← ρ θ̇ and θ ← θ + ρ θ̇;
+    at ρ = 0 the joints are a random walk (the velocity forgotten each frame)."""
+    L = model.layout
+    cfg = TrackerConfig(velocity_keep=keep)
+    ekf = ConstrainedEKF(model, cfg)
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(3, L.n, generator=g, dtype=F64)
+    A = torch.randn(3, L.n, L.n, generator=g, dtype=F64)
+    P = A @ A.mT + torch.eye(L.n, dtype=F64)
+    F = transition_matrix(L, dtype=F64, velocity_keep=keep)
+    U = process_noise(L, cfg, dtype=F64).expand(3, -1, -1).clone()
+    U[:, L.q, L.q] = quaternion_noise(x[:, L.q], cfg)
+    m_, P_ = ekf.predict(x, P)
+    assert_close(m_, x @ F.T, rtol=0, atol=1e-12)
+    assert_close(P_, F @ P @ F.T + U, rtol=1e-12, atol=1e-12)
+    assert_close(m_[:, L.dtheta], keep * x[:, L.dtheta], rtol=0, atol=0)
+    assert_close(m_[:, L.theta], x[:, L.theta] + keep * x[:, L.dtheta], rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="TrackerConfig.velocity_keep"):
+        TrackerConfig(velocity_keep=1.5)
+
+
 def test_shape_drift_is_a_random_walk_on_the_shape_alone(model):
     """shape_drift_std puts σ² on each shape entry of U and nothing else changes; the filter's
     prediction then adds exactly σ² to every shape variance (and keeps the rest)."""

@@ -29,6 +29,17 @@ class TrackerConfig:
     """per frame, random-walk std of the relative weak-perspective scale |q|²."""
     accel_std_deg: float = 2.0
     """degrees per frame², white angular acceleration (digest: the type-2 knowledge)."""
+    velocity_keep: float = 1.0
+    """the fraction of each joint velocity kept from one frame to the next (1: constant
+    velocity). A joint that nothing observes for a while (a finger hidden among the others in
+    a silhouette) otherwise goes on at its last velocity until a constraint stops it; kept at
+    ρ < 1 per frame it comes to rest instead. The silhouette pipeline's default is 0.5
+    (``PipelineConfig.tracker``): silhouette experiment, five_finger, two sets of 20 seeds per
+    user, joint RMSE 12.24 / 9.90 -> 10.53 / 9.73° and 13.44 / 9.22 -> 12.80 / 8.37°,
+    candidate recall +0.004 to +0.017, joints within ±2σ 0.01-0.03 lower; two_finger (25 per
+    user) within its runs' noise: 4.42 / 5.81 -> 4.95 / 5.52°, recall 0.965 / 0.924 ->
+    0.965 / 0.932, and on the tapered hand 5.59 / 6.79 -> 6.04 / 6.40°, 0.925 / 0.868 ->
+    0.917 / 0.879. Keypoints observe every joint, and keep 1."""
     iterations: int = 2
     """Gauss-Newton iterations of the update (1 = the EKF; more = iterated EKF, which
     relinearises at the corrected mean and keeps the covariance honest when the prior is
@@ -95,6 +106,9 @@ class TrackerConfig:
         if not (isinstance(self.hypotheses, int) and self.hypotheses >= 1):
             raise ValueError(f"TrackerConfig.hypotheses: expected an int >= 1, got "
                              f"{self.hypotheses!r}")
+        if not self.velocity_keep <= 1:
+            raise ValueError(f"TrackerConfig.velocity_keep: expected a number in [0, 1], got "
+                             f"{self.velocity_keep!r}")
         if not self.skip_above > 0:
             raise ValueError(f"TrackerConfig.skip_above: expected > 0, got {self.skip_above!r}")
 

@@ -143,12 +143,17 @@ class ConstrainedEKF:
 
     def transition(self, t: Tensor, dim: int) -> Tensor:
         """The motion model's ``F`` applied along ``dim`` of ``t`` (F x: dim -1 of (B, n);
-        F P Fᵀ: dims -2 then -1): F = I + (θ ← θ̇) is a 0/1 matrix, so each joint angle's
-        entry gains its velocity's, O(n²) instead of a dense n³ product."""
+        F P Fᵀ: dims -2 then -1): F = I + (θ ← θ̇) is a 0/1 matrix (with ``velocity_keep``
+        ρ < 1 the velocity entries scaled by ρ first), so each joint angle's entry gains its
+        velocity's, O(n²) instead of a dense n³ product."""
         L = self.model.layout
         out = t.clone()
-        out.narrow(dim, L.theta.start, L.theta.stop - L.theta.start).add_(
-            t.narrow(dim, L.dtheta.start, L.dtheta.stop - L.dtheta.start))
+        rho = self.config.velocity_keep
+        v = t.narrow(dim, L.dtheta.start, L.dtheta.stop - L.dtheta.start)
+        if rho != 1:
+            v = v * rho
+            out.narrow(dim, L.dtheta.start, L.dtheta.stop - L.dtheta.start).copy_(v)
+        out.narrow(dim, L.theta.start, L.theta.stop - L.theta.start).add_(v)
         return out
 
     def correct(self, mean: Tensor, cov: Tensor, y: Tensor, visible: Tensor | None,

@@ -1,6 +1,7 @@
 """Constant-velocity process model over a hand's layout (digest eqs. 3, 5).
 
-Only joint angles carry velocities (top-right block ``[0; I]`` for θ); translation and
+Only joint angles carry velocities (top-right block ``[0; I]`` for θ, or a damped velocity
+with ``velocity_keep``); translation and
 quaternion follow random walks; shape has zero process noise (it does not change) unless
 ``shape_drift_std`` allows for model error that repeats from frame to frame.
 """
@@ -18,11 +19,15 @@ from .config import TrackerConfig
 __all__ = ["transition_matrix", "process_noise", "quaternion_noise", "retract_quaternion"]
 
 
-def transition_matrix(layout: ParameterLayout, dtype=torch.float32, device=None) -> Tensor:
-    """(n, n) F: θ ← θ + θ̇, everything else held."""
+def transition_matrix(layout: ParameterLayout, dtype=torch.float32, device=None,
+                      velocity_keep: float = 1.0) -> Tensor:
+    """(n, n) F: θ̇ ← ρ θ̇, θ ← θ + ρ θ̇ (ρ = ``velocity_keep``, 1: constant velocity),
+    everything else held."""
     F = torch.eye(layout.n, dtype=dtype, device=device)
     th, dth = layout.theta, layout.dtheta
-    F[th, dth] = torch.eye(th.stop - th.start, dtype=dtype, device=device)
+    k = velocity_keep * torch.eye(th.stop - th.start, dtype=dtype, device=device)
+    F[th, dth] = k
+    F[dth, dth] = k
     return F
 
 
