@@ -1,9 +1,9 @@
 """Constant-velocity process model over a hand's layout (digest eqs. 3, 5).
 
-Only joint angles carry velocities (top-right block ``[0; I]`` for θ, or a damped velocity
-with ``velocity_keep``); translation and
-quaternion follow random walks; shape has zero process noise (it does not change) unless
-``shape_drift_std`` allows for model error that repeats from frame to frame.
+Only joint angles carry velocities (top-right block ``[0; I]`` for θ; ``velocity_keep`` < 1
+damps them); translation and quaternion follow random walks; shape has zero process noise (it
+does not change) unless ``shape_drift_std`` allows for model error that repeats from frame to
+frame.
 """
 
 from __future__ import annotations
