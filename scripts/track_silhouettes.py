@@ -3,7 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]
-         [--focal-px 250 [--known-camera]]]
+         [--focal-px 250 [--known-camera]]] [--ellipsoids [--thickness 1]]
         [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K] [--plot PNG]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
@@ -29,7 +29,7 @@ import torch
 from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
                                                run_silhouette_experiment)
 from torchhand.plots import plot_calibration
-from torchhand.synth import TaperedHand
+from torchhand.synth import EllipsoidHand, TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
            "candidate_recall": (">=", 0.95)}
@@ -54,6 +54,10 @@ def main(argv=None) -> int:
     ap.add_argument("--tapered", action="store_true",
                     help="render a hand the model's primitives do not match: tapered fingers, "
                          "a rounded palm (torchhand.synth.tapered)")
+    ap.add_argument("--ellipsoids", action="store_true",
+                    help="render another hand the model's primitives do not match: spheroid "
+                         "links, a superellipsoid palm, a blurred edge and specks "
+                         "(torchhand.synth.ellipsoids)")
     ap.add_argument("--taper", type=float, default=0.4,
                     help="with --tapered: finger radius change from base to tip (%(default)s)")
     ap.add_argument("--forearm", type=float, default=0.0,
@@ -70,8 +74,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quarter-turns", type=int, default=0, metavar="K",
                     help="masks turned K quarter turns in the image plane (%(default)s)")
     ap.add_argument("--thickness", type=float, default=1.0,
-                    help="with --tapered: finger radii as a multiple of the model's "
-                         "(%(default)s)")
+                    help="with --tapered or --ellipsoids: finger radii as a multiple of the "
+                         "model's (%(default)s)")
     ap.add_argument("--focal-px", type=float, default=0.0, metavar="F",
                     help="with --tapered: a pinhole camera of focal length F px (principal "
                          "point at the image's centre) instead of weak perspective "
@@ -86,11 +90,16 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
-    if not a.tapered and (a.forearm or a.taper != 0.4 or a.thickness != 1 or a.focal_px):
-        ap.error("--taper, --forearm, --thickness and --focal-px need --tapered")
+    if a.tapered and a.ellipsoids:
+        ap.error("--tapered and --ellipsoids are two looks: pick one")
+    if not a.tapered and (a.forearm or a.taper != 0.4 or a.focal_px):
+        ap.error("--taper, --forearm and --focal-px need --tapered")
+    if not (a.tapered or a.ellipsoids) and a.thickness != 1:
+        ap.error("--thickness needs --tapered or --ellipsoids")
     try:
         look = (TaperedHand(taper=a.taper, forearm=a.forearm, thickness=a.thickness,
-                            focal_px=a.focal_px) if a.tapered else None)
+                            focal_px=a.focal_px) if a.tapered
+                else EllipsoidHand(thickness=a.thickness) if a.ellipsoids else None)
     except ValueError as err:
         ap.error(str(err))
     torch.set_num_threads(a.threads)

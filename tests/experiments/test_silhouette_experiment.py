@@ -110,3 +110,39 @@ def test_motion_speed_and_quarter_turns(monkeypatch):
     assert np.array_equal(seen[1], np.rot90(seen[0], 1, axes=(-2, -1)))
     assert turned["settings"]["quarter_turns"] == 1 and plain["settings"]["quarter_turns"] == 0
     assert all(np.isfinite(m["joint_rmse_deg"]) for m in turned["two_finger"].values())
+
+
+def test_the_look_picks_the_renderer(monkeypatch):
+    """An EllipsoidHand look renders with its renderer (the tracker sees its masks), is named
+    in the settings, and a look of another kind is refused."""
+    import numpy as np
+    import pytest
+
+    from torchhand.experiments import silhouettes as S
+    from torchhand.synth import EllipsoidHand, TaperedHand, render_ellipsoid_masks
+
+    seen = []
+    real_track = S.SilhouetteTracker.track
+
+    def track(self, masks, *a, **kw):
+        seen.append(np.asarray(masks))
+        return real_track(self, masks, *a, **kw)
+
+    monkeypatch.setattr(S.SilhouetteTracker, "track", track)
+    exp = SilhouetteExperiment(seeds=1, frames=2, hidden_frames=0, models=("two_finger",),
+                               pipeline=SMALL, look=EllipsoidHand())
+    res = run_silhouette_experiment(exp)
+    model = load_model("two_finger")
+    g = torch.Generator().manual_seed(exp.seed)
+    shapes = torch.cat([torch.tensor(v, dtype=torch.float64)[None]
+                        for v in S.users_for(model).values()])
+    x = synthesize_motion(model, shapes, 2, g, S.experiment_motion(exp))
+    want = render_ellipsoid_masks(model, x, 240, 320, seed=exp.seed + 2,
+                                  hide=np.full((2, 2), -1), look=exp.look)
+    assert np.array_equal(seen[0], want)
+    assert res["settings"]["look_kind"] == "EllipsoidHand"
+    assert all(np.isfinite(m["joint_rmse_deg"]) for m in res["two_finger"].values())
+    with pytest.raises(TypeError, match="look"):
+        SilhouetteExperiment(look="ellipsoids")
+    with pytest.raises(ValueError, match="known_camera"):
+        SilhouetteExperiment(look=TaperedHand(), known_camera=True)

@@ -5,7 +5,8 @@ For each model and user, ``seeds`` sequences of smooth synthetic motion are rend
 rasteriser the tracker uses), with ragged ±1 px edges and a few frames per sequence where one
 finger is hidden. The tracker starts from the model file's rough shape and no pose. With
 ``look`` the masks show a hand the model's primitives do not match (tapered fingers, a rounded
-palm, a forearm: :mod:`torchhand.synth.tapered`).
+palm, a forearm: :mod:`torchhand.synth.tapered`; spheroid links, a superellipsoid palm, a
+blurred edge and specks: :mod:`torchhand.synth.ellipsoids`).
 
 View: the palm is turned ``yaw_deg`` about the finger direction (a three-quarter view). Facing
 the camera squarely, finger flexion happens purely in depth and a silhouette shows it only by
@@ -48,8 +49,8 @@ from ..core import wrap_angle
 from ..model.camera import camera_for
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
-from ..synth import (Motion, TaperedHand, pick_occlusions, render_masks,
-                     render_tapered_masks, synthesize_motion)
+from ..synth import (EllipsoidHand, Motion, TaperedHand, pick_occlusions, render_ellipsoid_masks,
+                     render_masks, render_tapered_masks, synthesize_motion)
 from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
@@ -92,11 +93,13 @@ class SilhouetteExperiment:
     0-90°): the fingers stay visible, except in the ``hidden_frames`` where one is hidden.
     1 sweeps limit to limit, which curls the fingers onto the palm half the time."""
     seed: int = 0
-    look: TaperedHand | None = None
+    look: TaperedHand | EllipsoidHand | None = None
     """None: the primary renderer (the model's own primitives, filled by OpenCV); a
     :class:`~torchhand.synth.TaperedHand`: tapered fingers, a rounded palm and optionally a
-    forearm (:func:`~torchhand.synth.render_tapered_masks`), a hand the tracker's primitives
-    do not match."""
+    forearm (:func:`~torchhand.synth.render_tapered_masks`); an
+    :class:`~torchhand.synth.EllipsoidHand`: spheroid links, a superellipsoid palm, a blurred
+    edge and specks (:func:`~torchhand.synth.render_ellipsoid_masks`). Both are hands the
+    tracker's primitives do not match."""
     known_camera: bool = False
     """with a ``look`` seen through a pinhole (``focal_px``), track with that camera
     (:class:`~torchhand.model.Camera` ``"perspective"``, the masks' centre as its principal
@@ -116,7 +119,10 @@ class SilhouetteExperiment:
         if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= self.frames:
             raise ValueError(f"SilhouetteExperiment.hidden_frames: expected an int in 0..frames "
                              f"= 0..{self.frames}, got {h!r}")
-        if self.known_camera and (self.look is None or not self.look.focal_px):
+        if self.look is not None and not isinstance(self.look, (TaperedHand, EllipsoidHand)):
+            raise TypeError(f"SilhouetteExperiment.look: expected None, a TaperedHand or an "
+                            f"EllipsoidHand, got {type(self.look).__name__}")
+        if self.known_camera and not getattr(self.look, "focal_px", 0):
             raise ValueError("SilhouetteExperiment.known_camera: needs a look seen through a "
                              "pinhole camera (TaperedHand(focal_px=...)), got look="
                              f"{self.look!r}")
@@ -220,8 +226,9 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         if exp.look is None:
             masks = render_masks(model, x, H, W, seed=exp.seed + 2, hide=hide)
         else:
-            masks = render_tapered_masks(model, x, H, W, seed=exp.seed + 2,
-                                         hide=hide, look=exp.look)
+            draw = (render_ellipsoid_masks if isinstance(exp.look, EllipsoidHand)
+                    else render_tapered_masks)
+            masks = draw(model, x, H, W, seed=exp.seed + 2, hide=hide, look=exp.look)
         if exp.quarter_turns % 4:
             masks = np.ascontiguousarray(np.rot90(masks, exp.quarter_turns, axes=(-2, -1)))
         seen = model
@@ -241,5 +248,6 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
             out[name][user] = _metrics(track.sequences(sl), xf[sl], model)
     out["settings"] = {k: v for k, v in asdict(exp).items() if k != "pipeline"}
     out["settings"]["pipeline"] = asdict(exp.pipeline)
+    out["settings"]["look_kind"] = None if exp.look is None else type(exp.look).__name__
     out["timing"] = timing
     return out
