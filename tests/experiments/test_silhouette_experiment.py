@@ -77,6 +77,23 @@ def test_image_scale_scales_the_scene_with_the_image():
     assert all(0 <= m["r13_abs_err_median_px"] < float("inf") for m in res["two_finger"].values())
 
 
+def _record_masks(monkeypatch) -> list:
+    """The masks every ``SilhouetteTracker.track`` call of the experiment is given, in order."""
+    import numpy as np
+
+    from torchhand.experiments import silhouettes as S
+
+    seen = []
+    real_track = S.SilhouetteTracker.track
+
+    def track(self, masks, *a, **kw):
+        seen.append(np.asarray(masks))
+        return real_track(self, masks, *a, **kw)
+
+    monkeypatch.setattr(S.SilhouetteTracker, "track", track)
+    return seen
+
+
 def test_motion_speed_and_quarter_turns(monkeypatch):
     """``motion_speed`` V: every sweep and wobble V times as many cycles (1: the motion as
     before); ``quarter_turns`` K: the tracker sees the masks turned K quarter turns."""
@@ -95,14 +112,7 @@ def test_motion_speed_and_quarter_turns(monkeypatch):
                 dict(hidden_frames=5, frames=4)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SilhouetteExperiment(**bad)
-    seen = []
-    real_track = S.SilhouetteTracker.track
-
-    def track(self, masks, *a, **kw):
-        seen.append(np.asarray(masks))
-        return real_track(self, masks, *a, **kw)
-
-    monkeypatch.setattr(S.SilhouetteTracker, "track", track)
+    seen = _record_masks(monkeypatch)
     kw = dict(seeds=1, frames=2, hidden_frames=0, models=("two_finger",), pipeline=SMALL)
     plain = run_silhouette_experiment(SilhouetteExperiment(**kw))
     turned = run_silhouette_experiment(SilhouetteExperiment(quarter_turns=1, **kw))
@@ -121,14 +131,7 @@ def test_the_look_picks_the_renderer(monkeypatch):
     from torchhand.experiments import silhouettes as S
     from torchhand.synth import EllipsoidHand, TaperedHand, render_ellipsoid_masks
 
-    seen = []
-    real_track = S.SilhouetteTracker.track
-
-    def track(self, masks, *a, **kw):
-        seen.append(np.asarray(masks))
-        return real_track(self, masks, *a, **kw)
-
-    monkeypatch.setattr(S.SilhouetteTracker, "track", track)
+    seen = _record_masks(monkeypatch)
     exp = SilhouetteExperiment(seeds=1, frames=2, hidden_frames=0, models=("two_finger",),
                                pipeline=SMALL, look=EllipsoidHand())
     res = run_silhouette_experiment(exp)
