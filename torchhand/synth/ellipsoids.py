@@ -32,7 +32,7 @@ import numpy as np
 from torch import Tensor
 
 from ..model.hand import HandModel
-from .silhouettes import SHIFT, camera_geometry, check_hide, fixed_point
+from .silhouettes import SHIFT, camera_geometry, check_hide, check_render_inputs, fixed_point
 
 __all__ = ["EllipsoidHand", "render_ellipsoid_masks"]
 
@@ -124,11 +124,7 @@ def render_ellipsoid_masks(model: HandModel, x: Tensor, height: int = 240, width
     look = EllipsoidHand() if look is None else look
     if not isinstance(look, EllipsoidHand):
         raise TypeError(f"look: expected an EllipsoidHand, got {type(look).__name__}")
-    if not isinstance(x, Tensor) or x.dim() != 3 or x.shape[-1] != model.n:
-        raise ValueError(f"x: expected a (B, T, n = {model.n}) tensor of states, got "
-                         f"{tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
-    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
-        raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
+    check_render_inputs(model, x, supersample)
     if model.camera.kind == "perspective":
         raise ValueError("model: expected a weak-perspective or orthographic camera (the "
                          "ellipses are exact only there), got a perspective one")

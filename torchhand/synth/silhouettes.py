@@ -186,13 +186,9 @@ def render_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 32
     Returns:
         (B, T, height, width) uint8 in {0, 1}.
     """
-    if not isinstance(x, Tensor) or x.dim() != 3 or x.shape[-1] != model.n:
-        raise ValueError(f"x: expected a (B, T, n = {model.n}) tensor of states, got "
-                         f"{tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
+    check_render_inputs(model, x, supersample)
     B, T, _ = x.shape
     F = len(model.spec.fingers)
-    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
-        raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
     hide = check_hide(hide, B, T, F)
     stad, corners, finger = primitive_polygons(model, x.reshape(B * T, -1), scale)
     keep = finger[None] != hide.reshape(-1, 1)  # (B T, S)
@@ -202,6 +198,16 @@ def render_masks(model: HandModel, x: Tensor, height: int = 240, width: int = 32
         m = fill_mask(stad[i], corners[i], height, width, keep[i], supersample)
         out[i] = _ragged(m, rng) if ragged else m
     return out.reshape(B, T, height, width)
+
+
+def check_render_inputs(model: HandModel, x: Tensor, supersample: int) -> None:
+    """A ValueError naming the argument unless x is (B, T, n) states of ``model`` and
+    ``supersample`` a positive int."""
+    if not isinstance(x, Tensor) or x.dim() != 3 or x.shape[-1] != model.n:
+        raise ValueError(f"x: expected a (B, T, n = {model.n}) tensor of states, got "
+                         f"{tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
+    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
+        raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
 
 
 def check_hide(hide: np.ndarray | None, B: int, T: int, F: int) -> np.ndarray:

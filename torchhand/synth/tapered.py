@@ -29,7 +29,7 @@ from torch import Tensor
 
 from ..model.hand import HandModel
 from .silhouettes import (SHIFT, _ragged, area_threshold, camera_geometry, check_hide,
-                          fixed_point, projected_geometry)
+                          check_render_inputs, fixed_point, projected_geometry)
 
 __all__ = ["TaperedHand", "render_tapered_masks"]
 
@@ -166,11 +166,7 @@ def render_tapered_masks(model: HandModel, x: Tensor, height: int = 240, width: 
     look = TaperedHand() if look is None else look
     if not isinstance(look, TaperedHand):
         raise TypeError(f"look: expected a TaperedHand, got {type(look).__name__}")
-    if not isinstance(x, Tensor) or x.dim() != 3 or x.shape[-1] != model.n:
-        raise ValueError(f"x: expected a (B, T, n = {model.n}) tensor of states, got "
-                         f"{tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__}")
-    if isinstance(supersample, bool) or not isinstance(supersample, int) or supersample < 1:
-        raise ValueError(f"supersample: expected a positive int, got {supersample!r}")
+    check_render_inputs(model, x, supersample)
     B, T, _ = x.shape
     hide = check_hide(hide, B, T, len(model.spec.fingers))
     w = 0.5 * look.wrist_width
