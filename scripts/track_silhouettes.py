@@ -133,7 +133,8 @@ def main(argv=None) -> int:
                   f"{m['r13_coverage_2sigma_filter']:.2f}), joint RMSE as labelled "
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
                   "of the sequences tracked in the mirror labelling), candidate recall in "
-                  f"either labelling {m['candidate_recall_either_labelling']:.3g}")
+                  f"either labelling {m['candidate_recall_either_labelling']:.3g}, palm "
+                  f"orientation error (median) {m['palm_orientation_err_median_deg']:.3g}°")
         tm = res["timing"][model]
         print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
               f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "

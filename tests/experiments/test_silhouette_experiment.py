@@ -149,3 +149,30 @@ def test_the_look_picks_the_renderer(monkeypatch):
         SilhouetteExperiment(look="ellipsoids")
     with pytest.raises(ValueError, match="known_camera"):
         SilhouetteExperiment(look=TaperedHand(), known_camera=True)
+
+
+def test_the_palm_orientation_error_is_the_rotation_between_the_palms():
+    """A track equal to the truth but for its palm turned 12° about its normal and scaled by
+    1.1 has joint RMSE 0 and a palm orientation error of 12° (the scale left out)."""
+    import math
+    from types import SimpleNamespace
+
+    from torchhand.experiments.silhouettes import _metrics, experiment_motion
+    from torchhand.synth.rotation import axis_angle_to_quat, quat_mul
+
+    model = load_model("two_finger")
+    L = model.layout
+    x = synthesize_motion(model, model.rough_shape().expand(2, -1), 22,
+                          torch.Generator().manual_seed(3),
+                          experiment_motion(SilhouetteExperiment()))
+    turn = axis_angle_to_quat(torch.tensor([0.0, 0.0, math.radians(12.0)], dtype=x.dtype))
+    mean = x.clone()
+    mean[..., L.q] = 1.1 * quat_mul(x[..., L.q], turn.expand_as(x[..., L.q]))
+    B, T, _ = x.shape
+    track = SimpleNamespace(mean=mean, std=torch.ones_like(mean), candidates=mean[:, :, None],
+                            fingers_seen=torch.zeros(B, T), observed_rows=torch.zeros(B, T))
+    m = _metrics(track, x, model)
+    assert m["joint_rmse_deg"] == 0.0
+    assert abs(m["palm_orientation_err_median_deg"] - 12.0) < 1e-6
+    track.mean = x.float()  # no rotation reads as none, in float32 too
+    assert _metrics(track, x.float(), model)["palm_orientation_err_median_deg"] < 1e-4

@@ -32,7 +32,11 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
                                labelling); ``candidate_recall_either_labelling`` where a
                                candidate may match either labelling of the frame's truth
                                (they give the same silhouette, so the coarse stage cannot
-                               tell them apart).
+                               tell them apart);
+    ``palm_orientation_err_median_deg``  median over seeds and frames 20..T of the palm's
+                               rotation error, its image scale left out (in the sequence's
+                               labelling): how far a hand the model's box does not fit was
+                               turned.
 """
 
 from __future__ import annotations
@@ -173,7 +177,14 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
     within_either = torch.minimum(cand.abs().amax(-1), cand_o.abs().amax(-1)).amin(-1) \
         <= math.radians(recall_deg)
+    # the palm's rotation error, the scale |q|² left out, frames 20..T: for unit quaternions
+    # of one sign, 4 atan2(|a - b|, |a + b|) (acos of their dot loses small angles in float32)
+    qa, qb = track.mean[:, first:, L.q], x[:, first:, L.q].to(track.mean.dtype)
+    qa, qb = qa / qa.norm(dim=-1, keepdim=True), qb / qb.norm(dim=-1, keepdim=True)
+    qb = qb * torch.where((qa * qb).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    palm_err = torch.rad2deg(4 * torch.atan2((qa - qb).norm(dim=-1), (qa + qb).norm(dim=-1)))
     return {"joint_rmse_deg": float(torch.rad2deg(err[:, first:].pow(2).mean().sqrt())),
+            "palm_orientation_err_median_deg": float(palm_err.median()),
             "joint_rmse_deg_labelled": labelled_rmse,
             "mirror_labelled_fraction": float(mirrored.double().mean()),
             "r13_abs_err_median_px": float(e13.median()),
