@@ -9,7 +9,8 @@
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
 frame), ``joint_coverage_2sigma`` (joint angles within ±2σ, frames 20..T) and
-``candidate_recall`` (and ``candidate_recall_either_labelling``) per model and user.
+``candidate_recall`` (and ``candidate_recall_either_labelling``) per model and user, and
+``palm_orientation_err_median_deg`` (the palm's rotation error, frames 20..T).
 Where the model has an image symmetry (two_finger: its fingers swap under a reflection in depth
 and the silhouette stays the same, pixel for pixel), each sequence is scored against the
 labelling of its truth it tracked; ``joint_rmse_deg_labelled`` is the RMSE against the labels
