@@ -141,7 +141,9 @@ def render_ellipsoid_masks(model: HandModel, x: Tensor, height: int = 240, width
     palm = box[:, 8:, :2] + t[:, None]  # (M, K, 2)
     keep = lk.finger.numpy()[None] != hide.reshape(-1, 1)  # (M, S)
     f = supersample
-    scale = f * (1 << SHIFT)
+    # cv2's fixed-point centres and semi-axes of every ellipse, at once
+    c_fp = fixed_point(centre, f)  # (M, S, 2)
+    ax_fp = np.round(axes * (f * (1 << SHIFT))).astype(np.int64)  # (M, S, 2)
     rng = np.random.default_rng(seed)
     out = np.empty((B * T, height, width), np.uint8)
     for i in range(B * T):  # per image, as any OpenCV reference
@@ -149,9 +151,7 @@ def render_ellipsoid_masks(model: HandModel, x: Tensor, height: int = 240, width
         hull = cv2.convexHull(palm[i].astype(np.float32))[:, 0].astype(np.float64)
         cv2.fillConvexPoly(canvas, fixed_point(hull, f), 1, cv2.LINE_8, SHIFT)
         for s in np.flatnonzero(keep[i]):
-            c = fixed_point(centre[i, s], f)
-            ax = np.round(axes[i, s] * scale).astype(int)
-            cv2.ellipse(canvas, (int(c[0]), int(c[1])), (int(ax[0]), int(ax[1])),
+            cv2.ellipse(canvas, tuple(c_fp[i, s].tolist()), tuple(ax_fp[i, s].tolist()),
                         float(angle[i, s]), 0.0, 360.0, 1, -1, cv2.LINE_8, SHIFT)
         cover = cv2.resize(canvas.astype(np.float32), (width, height),
                            interpolation=cv2.INTER_AREA)
