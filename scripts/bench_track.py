@@ -9,7 +9,9 @@ two_finger model in the silhouette experiment's motion and view, rendered by Ope
 belief at the first frame (the first-frame search is a one-off and timed apart), then tracks
 ``--frames`` frames; reported as aggregate frames per second (B · frames / seconds), median of
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the default
-pipeline), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
+pipeline, the palm's corner cut estimated), ``track_fps_box_palm_B1``,
+``track_fps_box_palm_B256`` (the model file's box palm, ``palm_corner`` None: what the cut
+costs), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
 ``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
 refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
@@ -46,6 +48,8 @@ from torchhand.tracker.hypotheses import HypothesisSet
 
 
 def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> dict:
+    tracker = SilhouetteTracker(model, cfg)
+    model = tracker.model  # the tracked model (with the palm's corner cut where estimated)
     L = model.layout
     g = torch.Generator().manual_seed(B)
     # the silhouette experiment's motion over its 55 frames, of which the first frames + 1
@@ -54,7 +58,6 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
     x = synthesize_motion(model, model.rough_shape().expand(B, -1), max(exp.frames, frames + 1),
                           g, experiment_motion(exp))[:, : frames + 1]
     masks = torch.from_numpy(render_masks(model, x, 240, 320, seed=1))
-    tracker = SilhouetteTracker(model, cfg)
     mean, cov = initial_belief(model, x[:, 0, L.pose].float(), model.rough_shape().float(),
                                cfg.tracker)
     hs = HypothesisSet.from_belief(mean, cov, cfg.tracker.hypotheses)
@@ -71,7 +74,8 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
             "stage_seconds": stages[i]}
 
 
-VARIANTS = ("default", "no_halving", "steps16", "kept8", "no_turns", "no_refine", "compiled")
+VARIANTS = ("default", "box_palm", "no_halving", "steps16", "kept8", "no_turns", "no_refine",
+            "compiled")
 
 
 def main(argv=None) -> int:
@@ -101,6 +105,7 @@ def main(argv=None) -> int:
     kept8 = dataclasses.replace(cfg, kept_candidates=8,
                                 coarse=dataclasses.replace(cfg.coarse, keep=8))
     variants = {"default": cfg,
+                "box_palm": dataclasses.replace(cfg, palm_corner=None),
                 "no_halving": dataclasses.replace(cfg, track_refine_halvings=0),
                 "steps16": dataclasses.replace(cfg, track_refine_steps=16),
                 "kept8": kept8, "no_turns": no_turns,

@@ -10,7 +10,8 @@ Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
 frame), ``joint_coverage_2sigma`` (joint angles within ±2σ, frames 20..T) and
 ``candidate_recall`` (and ``candidate_recall_either_labelling``) per model and user, and
-``palm_orientation_err_median_deg`` (the palm's rotation error, frames 20..T).
+``palm_orientation_err_median_deg`` (the palm's rotation error, frames 20..T) and
+``palm_corner_last_frame_median`` (the palm's corner cut the tracker estimated).
 Where the model has an image symmetry (two_finger: its fingers swap under a reflection in depth
 and the silhouette stays the same, pixel for pixel), each sequence is scored against the
 labelling of its truth it tracked; ``joint_rmse_deg_labelled`` is the RMSE against the labels
@@ -135,7 +136,10 @@ def main(argv=None) -> int:
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
                   "of the sequences tracked in the mirror labelling), candidate recall in "
                   f"either labelling {m['candidate_recall_either_labelling']:.3g}, palm "
-                  f"orientation error (median) {m['palm_orientation_err_median_deg']:.3g}°")
+                  f"orientation error (median) {m['palm_orientation_err_median_deg']:.3g}°"
+                  + ("" if "palm_corner_last_frame_median" not in m else
+                     f", the palm's corner cut at the last frame (median) "
+                     f"{m['palm_corner_last_frame_median']:.3f}"))
         tm = res["timing"][model]
         print(f"{model:11s} {tm['sequences']} sequences x {tm['frames']} frames in "
               f"{tm['seconds']:.1f} s ({tm['sequences'] * tm['frames'] / tm['seconds']:.1f} "

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests._helpers.scenes import tracked_model
 from torchhand.coarse.search import CoarseConfig
 from torchhand.model import load_model
 from torchhand.resample import StateScaling, hand_size, resample_factors, resample_masks
@@ -108,6 +109,7 @@ def test_tracker_on_masks_twice_the_size_returns_the_same_track_in_their_pixels(
     size, resamples by exactly 1/2 (area averaging gives back the original masks) and maps
     the estimates back, so its track is the original's mapped by s = 2 — from the first-frame
     search, or continuing from a belief given in the larger masks' pixels."""
+    model = tracked_model()  # the palm's corner cut a state, as the tracker has it
     g = torch.Generator().manual_seed(3)
     x = synthesize_motion(model, model.rough_shape().expand(2, -1), 4, g,
                           Motion(scale=0.8, wrist=(160.0, 215.0)))

@@ -331,6 +331,19 @@ class PipelineConfig:
     ``round(size / (grid_scale · working_size_px))`` px, at least 1, so that a finger spans
     about as many grid pixels as at the tuned size (``SilhouetteTrack.coarse_grid_scale``).
     <= 1: never."""
+    palm_corner: tuple[float, float, float] | None = (0.1, 0.0, 0.4)
+    """``(initial, lowest, highest)``: the palm's four corners cut by a fraction ``rc`` of its
+    width and height (an octagonal prism, :mod:`torchhand.model.palm`), a shape parameter the
+    tracker estimates from the outline, starting from ``initial`` with the std
+    ``tracker.init_corner_std``, within [lowest, highest]; the state gains ``rc`` after
+    ``rd``. None: the model file's palm as it is (a model file that estimates its corner keeps
+    its own range). A silhouette shows how round a palm is; keypoints do not, so only this
+    pipeline adds it. Silhouette experiment, 12 seeds per user, 1 thread, against the box
+    (candidate recall, joint RMSE, the palm's orientation error): the model's own box masks
+    0.929 / 0.897 -> 0.952 / 0.929, 5.05 / 5.60 -> 5.13 / 4.98°, 3.5° -> 3.7 / 3.0° (rc ends
+    at 0.03); the ellipsoid hand 0.829 / 0.814 -> 0.911 / 0.921, 7.35 / 7.30 -> 5.96 / 4.86°,
+    13.1° -> 6.5 / 3.3° (rc 0.23); the tapered hand 0.920 / 0.865 -> 0.917 / 0.861, 5.54 /
+    6.45 -> 5.50 / 5.94° (rc 0.12)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
@@ -375,6 +388,14 @@ class PipelineConfig:
         k = self.kept_candidates
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise ValueError(f"PipelineConfig.kept_candidates: expected an int >= 1, got {k!r}")
+        pc = self.palm_corner
+        if pc is not None and not (
+                isinstance(pc, (tuple, list)) and len(pc) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pc)
+                and 0 <= pc[1] <= pc[0] <= pc[2] < 0.5):
+            raise ValueError(f"PipelineConfig.palm_corner: expected None or (initial, lowest, "
+                             f"highest) with 0 <= lowest <= initial <= highest < 0.5, got "
+                             f"{pc!r}")
         for name in ("track_turn_shift_px", "track_turn_quat_rel", "working_size_px",
                      "resample_beyond", "finer_grid_beyond"):
             v = getattr(self, name)
@@ -464,7 +485,10 @@ class SilhouetteTracker:
     """Tracks hands in silhouette sequences.
 
     Args:
-        model: the hand model (its rough shape is the starting shape).
+        model: the hand model (its rough shape is the starting shape). Unless
+            ``config.palm_corner`` is None the tracker's own :attr:`model` is this one with
+            the palm's corner cut estimated (the state ``rc`` after ``rd``): its layout
+            names the tracked states.
         config: settings of every stage.
 
     The features of batches of 16 masks or more are extracted by worker processes
@@ -473,6 +497,9 @@ class SilhouetteTracker:
     """
 
     def __init__(self, model: HandModel, config: PipelineConfig = PipelineConfig()):
+        pc = config.palm_corner
+        if pc is not None and not model.estimates_corner:  # the state gains rc
+            model = model.with_palm_corner(float(pc[0]), (float(pc[1]), float(pc[2])))
         self.model, self.config = model, config
         self.matcher = CoarseMatcher(model, config.coarse)  # this call's (see _matcher_for)
         self._matchers = {config.coarse.grid_scale: self.matcher}
@@ -512,8 +539,9 @@ class SilhouetteTracker:
         wrist = torch.where(feats.wrist_valid[:, None], feats.wrist.to(dtype),
                             cen - 0.5 * u * area.clamp(min=1).sqrt()[:, None])
         # the rough model's silhouette area at scale 1 (palm face + straight fingers)
-        r = model.rough_shape()  # link lengths in link-table order, then rw, rh, rd
-        model_area = float(r[-3] * r[-2] + (r[:-3] * model.links.thickness).sum())
+        r = model.rough_shape()  # link lengths in link-table order, then rw, rh, rd (, rc)
+        S = model.links.S
+        model_area = float(r[S] * r[S + 1] + (r[:S] * model.links.thickness).sum())
         # fingers are often bent: the hand looks smaller than straight, so aim a bit low
         scale = (area / (0.8 * model_area)).clamp(min=0.05).sqrt()
         return wrist, u, scale

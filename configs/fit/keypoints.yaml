@@ -97,6 +97,9 @@ keypoints:
   init_length_std: 3.0
   # px, initial std of each palm dimension.
   init_palm_std: 3.0
+  # initial std of the palm's corner cut rc (a fraction of its width and height), where
+  # the model file estimates it.
+  init_corner_std: 0.1
   # relative std of a common size factor shared by all lengths and palm dimensions (people
   # differ first in overall size: a large hand has long fingers *and* a wide palm). It adds
   # (σ_size r̄)(σ_size r̄)ᵀ to the initial shape covariance.

@@ -103,6 +103,9 @@ silhouettes:
     init_length_std: 3.0
     # px, initial std of each palm dimension.
     init_palm_std: 3.0
+    # initial std of the palm's corner cut rc (a fraction of its width and height), where
+    # the model file estimates it.
+    init_corner_std: 0.1
     # relative std of a common size factor shared by all lengths and palm dimensions (people
     # differ first in overall size: a large hand has long fingers *and* a wide palm). It adds
     # (σ_size r̄)(σ_size r̄)ᵀ to the initial shape covariance.
@@ -367,6 +370,11 @@ silhouettes:
   # its coarse stage takes a finer grid (blocks of about as many of the hand's pixels as at
   # the tuned size); <= 1: never.
   finer_grid_beyond: 1.5
+  # (initial, lowest, highest): the palm's four corners cut by a fraction rc of its width and
+  # height (an octagonal prism), a shape parameter estimated from the outline within
+  # [lowest, highest] (std tracker.init_corner_std); the state gains rc after rd. null: the
+  # model file's palm as it is.
+  palm_corner: [0.1, 0.0, 0.4]
   # the most probable hypothesis' iterated update starts at the best coarse match (the prior is
   # still the prediction): a far-off prediction is outside the outline's pull.
   start_at_coarse: true

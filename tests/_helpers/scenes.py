@@ -9,7 +9,16 @@ from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_m
 from torchhand.model.hand import load_model
 from torchhand.synth import synthesize_motion
 
-__all__ = ["experiment_states"]
+__all__ = ["experiment_states", "tracked_model"]
+
+
+def tracked_model(name: str = "two_finger"):
+    """The model a default :class:`~torchhand.track.SilhouetteTracker` tracks: the model
+    file's, its palm's corner cut estimated (``PipelineConfig.palm_corner``, the state rc)."""
+    from torchhand.track import PipelineConfig
+
+    initial, lo, hi = PipelineConfig().palm_corner
+    return load_model(name).with_palm_corner(initial, (lo, hi))
 
 
 def experiment_states(user: str, B: int, T: int, seed: int, every: int = 1):

@@ -116,7 +116,8 @@ def test_the_tracker_reports_the_filter_covariance_plus_the_spread(model):
     cfg = PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
                                              refine_steps=1), init_block_draws=8,
                          init_starts=2, track_block_draws=6, track_refine_steps=2,
-                         track_palm_turns=2, kept_candidates=6, dtype="float64")
+                         track_palm_turns=2, kept_candidates=6, dtype="float64",
+                         palm_corner=None)
     on = SilhouetteTracker(model, cfg).track(masks, keep_cov=True)
     off = SilhouetteTracker(model, replace(cfg, candidate_spread=False)).track(masks,
                                                                                 keep_cov=True)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests._helpers.scenes import tracked_model
 from torchhand.coarse.candidates import (
     SearchPrior,
     normal_draws,
@@ -110,12 +111,13 @@ def test_the_truth_scores_best_among_its_candidates(model, clip):
     assert (e_truth <= res.energy[:, 0] + 1e-6).all()
 
 
-def _perturbed_candidates(model, clip):
+def _perturbed_candidates(model, clip,
+                          config: PipelineConfig = PipelineConfig(palm_corner=None)):
     """A default tracker, frame 2's target, 4 candidates per sequence 10° (σ per joint) off
     the truth, and their energies."""
     x, masks = clip
     L = model.layout
-    tr = SilhouetteTracker(model, PipelineConfig())  # the default steps
+    tr = SilhouetteTracker(model, config)  # the default steps, the model's box palm
     tgt = tr.matcher.target(torch.from_numpy(masks[:, 2]), F64)
     g = torch.Generator().manual_seed(8)
     c = x[:, 2, None].repeat(1, 4, 1)
@@ -374,10 +376,13 @@ def test_a_hidden_finger_is_not_observed(model, clip):
 
 
 def _small_config() -> PipelineConfig:
+    """A small pipeline on the model file's box palm (``palm_corner`` None: the states are the
+    model's own)."""
     return PipelineConfig(coarse=CoarseConfig(candidates=24, init_candidates=192, keep=4,
                                               refine_steps=1), init_block_draws=8,
                           init_starts=2, track_block_draws=6,
-                          track_refine_steps=4, track_palm_turns=4, kept_candidates=6)
+                          track_refine_steps=4, track_palm_turns=4, kept_candidates=6,
+                          palm_corner=None)
 
 
 def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
@@ -444,15 +449,20 @@ def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):
     _, masks = clip
     f64 = dict(rtol=1e-9, atol=1e-8)
     same = dict(rtol=0, atol=0)
+    corner = PipelineConfig().palm_corner  # the default: the palm's corner cut estimated
     for cfg, tol in ((replace(_small_config(), dtype="float64"), f64),
                      (replace(_small_config(), dtype="float64", track_refine_halvings=2), f64),
+                     (replace(_small_config(), dtype="float64", palm_corner=corner), f64),
                      (_small_config(), same),
+                     (replace(_small_config(), palm_corner=corner), same),
                      (replace(_small_config(), track_refine_steps=0), same)):
         tr = SilhouetteTracker(model, cfg)
+        n = model.n + (cfg.palm_corner is not None)  # the tracker's state gains rc
+        assert tr.model.n == n
         out = tr.track(torch.from_numpy(masks))
         assert out.mean.dtype == getattr(torch, cfg.dtype)
-        assert out.mean.shape == (3, 4, model.n) and torch.isfinite(out.mean).all()
-        assert out.candidates.shape == (3, 4, 6, model.n)  # kept_candidates
+        assert out.mean.shape == (3, 4, n) and torch.isfinite(out.mean).all()
+        assert out.candidates.shape == (3, 4, 6, n)  # kept_candidates
         assert (out.n_live >= 1).all() and (out.n_live <= tr.config.tracker.hypotheses).all()
         one = tr.track(torch.from_numpy(masks[1:2]))
         torch.testing.assert_close(one.mean[0], out.mean[1], **tol)
@@ -546,7 +556,7 @@ def test_carried_candidates_move_with_the_prediction(model, clip):
     take the prediction's joint velocities and shape, and stay inside the constraints."""
     x, _ = clip
     L = model.layout
-    tr = SilhouetteTracker(model, PipelineConfig())
+    tr = SilhouetteTracker(model, PipelineConfig(palm_corner=None))
     kept = x[:, 1, None].repeat(1, 3, 1)
     kept[:, 1, L.theta] += 0.05
     kept[:, 2, L.t] += 2.0
@@ -583,7 +593,8 @@ def test_the_prediction_takes_the_last_kept_place_where_no_candidate_is_near(mod
     x, masks = clip
     L = model.layout
     # the hypotheses' own predictions alone (the mirror has a test of its own)
-    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False))
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False,
+                                                 palm_corner=None))
     target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
     truth = x[:, 1]
     kept = truth[:, None].repeat(1, 4, 1)
@@ -620,7 +631,8 @@ def test_every_live_hypothesis_prediction_is_kept_most_probable_last(model, clip
     x, masks = clip
     L = model.layout
     # the hypotheses' own predictions alone (the mirror has a test of its own)
-    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False))
+    tr = SilhouetteTracker(model, PipelineConfig(dtype="float64", track_keep_mirror=False,
+                                                 palm_corner=None))
     target = tr.matcher.target(torch.from_numpy(masks[:, 1]), F64)
     truth = project_to_constraints(model, x[:, 1, None])[:, 0]
     kept = truth[:, None].repeat(1, 5, 1)
@@ -669,7 +681,7 @@ def test_the_mirror_of_the_most_probable_prediction_is_kept_last(model, clip):
 
     x, masks = clip
     L = model.layout
-    cfg = PipelineConfig(dtype="float64")
+    cfg = PipelineConfig(dtype="float64", palm_corner=None)
     on = SilhouetteTracker(model, cfg)  # on by default
     off = SilhouetteTracker(model, replace(cfg, track_keep_mirror=False))
     target = on.matcher.target(torch.from_numpy(masks[:, 1]), F64)
@@ -809,7 +821,7 @@ def test_tracker_survives_silhouettes_of_another_hand(name):
     from torchhand.filter import truncate
     from torchhand.model.symmetry import mirror_symmetry
 
-    model = load_model(name)
+    model = tracked_model(name)
     masks = torch.from_numpy(np.stack([_foreign_masks(4, s) for s in (0, 1)]))
     cfg = _small_config()
     assert cfg.tracker.report_truncated

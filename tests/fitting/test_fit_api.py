@@ -110,7 +110,9 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     m, x, _ = _data("two_finger", 2, 3, seed=5)
     masks = render_masks(m, x, 120, 160, seed=0, scale=0.5)
     out = fit(masks=masks, model=m, config=FitConfig(save_cov=True))
-    assert out.mean.shape == (2, 3, m.n) and out.cov.shape == (2, 3, m.n, m.n)
+    n = m.n + 1  # the silhouette pipeline estimates the palm's corner cut: rc after rd
+    assert out.names == m.layout.names + ("rc",) and out.is_shape[-4:].all()
+    assert out.mean.shape == (2, 3, n) and out.cov.shape == (2, 3, n, n)
     torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)
     assert torch.isfinite(out.mean).all() and out.hypotheses.min() >= 1
     # the fingers' thickness the fit used: the model file's unless asked to adapt

@@ -20,11 +20,12 @@ from torchhand.synth.silhouettes import render_masks
 F64 = torch.float64
 
 
-@pytest.fixture(scope="module")
-def scene():
+@pytest.fixture(scope="module", params=[0.0, 0.2], ids=["box", "cut_corners"])
+def scene(request):
     """five_finger, 2 sequences × 6 candidates around a synthetic pose, masks at 0.5 scale on a
-    grid that is not a whole number of tiles."""
-    m = load_model("five_finger")
+    grid that is not a whole number of tiles; the palm a box, or with its corners cut (five
+    slabs instead of three)."""
+    m = load_model("five_finger").with_palm_corner(request.param)
     x = synthesize_motion(m, m.rough_shape(), 36, torch.Generator().manual_seed(3))[:, ::6]
     x = x.expand(2, -1, -1).clone()
     x[1, :, 0] += 29.0

@@ -46,9 +46,10 @@ def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 # -------------------------------------------------------------------- against OpenCV
+@pytest.mark.parametrize("corner", [0.0, 0.2])
 @pytest.mark.parametrize("name", ["two_finger", "five_finger"])
-def test_soft_mask_converges_to_opencv_mask(models, name):
-    m = models[name]
+def test_soft_mask_converges_to_opencv_mask(models, name, corner):
+    m = models[name].with_palm_corner(corner)  # the palm a box, or its corners cut
     x = poses(m, seed=3)
     hard = render_masks(m, x, H, W, seed=0, ragged=False)[0].astype(bool)  # (3, H, W)
     ious = []
@@ -81,8 +82,9 @@ def test_coarse_grid_matches_opencv_at_that_scale(models):
 
 
 # -------------------------------------------------------------------- self-consistency
-def test_tiled_equals_dense_and_chunks_do_not_matter(models):
-    m = models["five_finger"]
+@pytest.mark.parametrize("corner", [0.0, 0.2])
+def test_tiled_equals_dense_and_chunks_do_not_matter(models, corner):
+    m = models["five_finger"].with_palm_corner(corner)
     x = poses(m, seed=2).expand(2, -1, -1).clone()
     x[1, :, 0] += 37.0  # second sequence elsewhere
     for k in (1.0, 8.0):
@@ -142,8 +144,9 @@ def test_origin_is_a_crop(models):
 
 
 # -------------------------------------------------------------------- gradients
-def test_loss_gradient_matches_finite_differences(models):
-    m = models["two_finger"]
+@pytest.mark.parametrize("corner", [0.0, 0.2])
+def test_loss_gradient_matches_finite_differences(models, corner):
+    m = models["two_finger"].with_palm_corner(corner)
     L = m.layout
     x = poses(m, seed=9, frames=1)  # (1, 1, n), the palm turned so its thickness shows
     target = torch.from_numpy(render_masks(m, x, 120, 160, seed=4, scale=0.5)[:, 0])

@@ -36,7 +36,10 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
     ``palm_orientation_err_median_deg``  median over seeds and frames 20..T of the palm's
                                rotation error, its image scale left out (in the sequence's
                                labelling): how far a hand the model's box does not fit was
-                               turned.
+                               turned;
+    ``palm_corner_last_frame_median``  where the tracker estimates the palm's corner cut
+                               (``PipelineConfig.palm_corner``), its median at the last frame
+                               (the model's own masks draw box palms: 0).
 """
 
 from __future__ import annotations
@@ -64,10 +67,12 @@ __all__ = ["COVERAGE_K", "SilhouetteExperiment", "experiment_motion",
 
 
 def users_for(model) -> dict[str, tuple[float, ...]]:
-    """The paper's two users for two_finger; for other models two sizes of the rough shape."""
+    """The paper's two users for two_finger; for other models two sizes of the rough shape.
+    Their palms are boxes: the corner cut, where the model estimates it, is left out (0)."""
     if model.name == "two_finger":
         return dict(USERS)
-    r = model.rough_shape()
+    L = model.layout
+    r = model.rough_shape()[: L.palm.stop - L.r.start]
     return {"small": tuple((r * 0.93).tolist()), "large": tuple((r * 1.07).tolist())}
 
 
@@ -139,7 +144,7 @@ COVERAGE_K = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 """the multiples of σ of ``joint_coverage_by_k``."""
 
 
-def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
+def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = None) -> dict:
     """Metrics of B sequences; truth x (B, T, n). Where the model has an image symmetry (two
     labellings of the fingers give one silhouette, :mod:`torchhand.model.symmetry`), each
     sequence is scored against the labelling of its truth that its joint angles are nearer
@@ -199,6 +204,9 @@ def _metrics(track, x, model, recall_deg: float = 10.0) -> dict:
             "candidate_recall_either_labelling": float(within_either.double().mean()),
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
             "observed_rows_per_frame": float(track.observed_rows.double().mean()),
+            # the palm's corner cut the tracker estimated (its state rc, column ``corner``)
+            **({} if corner is None else {
+                "palm_corner_last_frame_median": float(track.mean[:, -1, corner].median())}),
             **({} if (fs := getattr(track, "finger_scale", None)) is None else {
                 # the fingers' thickness over the model's (adapt_finger_thickness; else 1)
                 "finger_scale_last_frame_median": float(fs[:, -1].median())}),
@@ -227,8 +235,8 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
     for mi, name in enumerate(exp.models):
         model = load_model(name)
         users = users_for(model)
-        shapes = torch.cat([torch.tensor(v, dtype=torch.float64).expand(exp.seeds, -1)
-                            for v in users.values()])
+        shapes = model.full_shape(torch.cat([
+            torch.tensor(v, dtype=torch.float64).expand(exp.seeds, -1) for v in users.values()]))
         B = shapes.shape[0]
         g = torch.Generator().manual_seed(exp.seed + 100 * mi)
         x = synthesize_motion(model, shapes, exp.frames, g, experiment_motion(exp))
@@ -256,7 +264,8 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         out[name] = {}
         for u, user in enumerate(users):
             sl = slice(u * exp.seeds, (u + 1) * exp.seeds)
-            out[name][user] = _metrics(track.sequences(sl), xf[sl], model)
+            out[name][user] = _metrics(track.sequences(sl), xf[sl], model, corner=(
+                tracker.model.layout.corner.start if tracker.model.estimates_corner else None))
     out["settings"] = {k: v for k, v in asdict(exp).items() if k != "pipeline"}
     out["settings"]["pipeline"] = asdict(exp.pipeline)
     out["settings"]["look_kind"] = None if exp.look is None else type(exp.look).__name__

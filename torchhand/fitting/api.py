@@ -211,7 +211,7 @@ def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress) -> FitOutp
     flags = _flags(tr.spawned, tr.rejected, torch.zeros_like(tr.spawned), tr.observed_rows == 0,
                    (tr.observed_rows > 0) & (tr.fingers_seen < n_fingers))
     dtype = getattr(torch, cfg.dtype)
-    out = _output(m, tr.mean.to(dtype), tr.std.to(dtype),
+    out = _output(tracker.model, tr.mean.to(dtype), tr.std.to(dtype),
                   None if tr.cov is None else tr.cov.to(dtype), tr.n_live, flags)
     out.finger_scale = tr.finger_scale.to(dtype)
     out.finger_width_ratio = tr.finger_width_ratio.to(dtype)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -15,6 +16,7 @@ from .constraints import ConstraintSet, compile_constraints
 from .kinematics import Kinematics
 from .layout import ParameterLayout
 from .observation import HandObservation
+from .palm import PalmSolid
 from .spec import ModelSpec, load_spec
 
 __all__ = ["HandModel", "LinkTable", "load_model"]
@@ -68,12 +70,16 @@ class HandModel:
         joints = [j for f in spec.fingers for j in f.joints]
         self.joint_names = tuple(j.name for j in joints)
         self.link_names = tuple(j.link.name for j in joints if j.link is not None)
-        self.layout = ParameterLayout.build(list(self.joint_names), list(self.link_names))
+        self.layout = ParameterLayout.build(list(self.joint_names), list(self.link_names),
+                                            corner=spec.palm.corner_range is not None)
         rules = [(f"{j.name} limits", f"{j.name} in [{j.limits[0]}, {j.limits[1]}]")
                  for j in joints]
         rules += [(f"{j.link.name} range", f"{j.link.name} in [{j.link.range[0]}, {j.link.range[1]}]")
                   for j in joints if j.link is not None and j.link.range is not None]
         rules += [(f"{k} range", f"{k} in [{lo}, {hi}]") for k, (lo, hi) in spec.palm.ranges.items()]
+        if spec.palm.corner_range is not None:
+            lo, hi = spec.palm.corner_range
+            rules.append(("rc range", f"rc in [{lo}, {hi}]"))
         rules += [(c, c) for c in spec.constraints]
         self.constraints: ConstraintSet = compile_constraints(self.layout, rules)
         self.kinematics = Kinematics(spec, self.layout)
@@ -94,6 +100,42 @@ class HandModel:
 
     def with_camera(self, camera: Camera) -> "HandModel":
         return HandModel(self.spec, camera, self.observation.min_line_px)
+
+    def with_palm_corner(self, corner: float, estimate: tuple[float, float] | None = None
+                         ) -> "HandModel":
+        """The same hand with its palm's corners cut by ``corner`` (the model file's
+        ``palm.corner``, a fraction in [0, 0.5); :mod:`torchhand.model.palm`), or with
+        ``estimate`` (lo, hi), the cut a state ``rc`` in that range starting from ``corner``."""
+        for name, v in (("corner", corner), *(() if estimate is None else
+                                              (("estimate[0]", estimate[0]),
+                                               ("estimate[1]", estimate[1])))):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 0.5:
+                raise ValueError(f"{name}: expected a fraction of the palm's width and height "
+                                 f"in [0, 0.5), got {v!r}")
+        if estimate is not None and not estimate[0] <= corner <= estimate[1]:
+            raise ValueError(f"corner: expected a value in estimate = {tuple(estimate)}, got "
+                             f"{corner!r}")
+        palm = dataclasses.replace(self.spec.palm, corner=float(corner),
+                                   corner_range=None if estimate is None else
+                                   (float(estimate[0]), float(estimate[1])))
+        return HandModel(dataclasses.replace(self.spec, palm=palm), self.camera,
+                         self.observation.min_line_px)
+
+    @cached_property
+    def palm_solid(self) -> PalmSolid:
+        """The palm's prism (:class:`~torchhand.model.palm.PalmSolid`): the box, or the box
+        with its corners cut by the model file's ``palm.corner``."""
+        return PalmSolid(self.spec.palm.corner, self.spec.palm.corner_range is not None)
+
+    @property
+    def estimates_corner(self) -> bool:
+        """Whether the palm's corner cut is a state (``rc``), not a fixed number."""
+        return self.spec.palm.corner_range is not None
+
+    def palm_corner(self, x: Tensor) -> Tensor | None:
+        """(B,) the corner cut of states x (B, n) where it is the state ``rc``, else None (the
+        fixed :attr:`palm_solid` ``.corner``)."""
+        return x[:, self.layout.corner.start] if self.estimates_corner else None
 
     @cached_property
     def links(self) -> LinkTable:
@@ -118,10 +160,21 @@ class HandModel:
 
     def palm_zonotope(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """The palm box ``[-rw/2, rw/2] × [0, rh] × [-rd/2, rd/2]`` in the image, as the 2-D
-        zonotope ``c + Σ λ_i g_i`` (λ_i ∈ [-½, ½]): ``(centre (B, 2), gen (B, 3, 2))`` for
-        states x (B, n), the generators being the width, height and thickness edges.
+        zonotope ``c + Σ λ_i g_i`` (λ_i ∈ [-½, ½]): ``(centre (B, 2), gen (B, G, 2))`` for
+        states x (B, n), the generators being the width, height and thickness edges (G = 3),
+        or with the corners cut (:attr:`palm_solid`) those edges mixed into G = 5.
         Differentiable. Exact for the affine cameras; under perspective, the zonotope nearest
-        (least squares) the 8 corners' images."""
+        (least squares) the box's 8 corners' images."""
+        centre, gen = self._box_zonotope(x)
+        solid, k = self.palm_solid, self.palm_corner(x)
+        if k is not None:  # (a + k b) g
+            a, b = (v.to(gen) for v in solid.mix_terms)
+            return centre, a @ gen + k[:, None, None] * (b @ gen)
+        if solid.is_box:
+            return centre, gen
+        return centre, solid.mix.to(gen) @ gen
+
+    def _box_zonotope(self, x: Tensor) -> tuple[Tensor, Tensor]:
         L = self.layout
         rw, rh, rd = x[:, L.palm].unbind(-1)
         z = torch.zeros_like(rw)
@@ -141,11 +194,23 @@ class HandModel:
                            dtype=torch.float64) * (math.pi / 180)
         return lim[:, 0], lim[:, 1]
 
+    def full_shape(self, shape: Tensor) -> Tensor:
+        """Shape vectors (..., S + 3) or (..., S + 4) as this model's (``layout.shape``): where
+        the model estimates the palm's corner cut and ``shape`` leaves it out, the box's 0 is
+        appended (the paper's users, say, have box palms)."""
+        want = self.layout.shape.stop - self.layout.shape.start
+        if self.estimates_corner and shape.shape[-1] == want - 1:
+            return torch.cat([shape, shape.new_zeros(shape.shape[:-1] + (1,))], -1)
+        return shape
+
     def rough_shape(self) -> Tensor:
-        """(S + 3,) the model file's default link lengths and palm size, float64."""
+        """(S + 3,) the model file's default link lengths and palm size, float64; (S + 4,)
+        with the corner cut's initial value where the model estimates it (``rc``)."""
         lengths = [j.link.length for f in self.spec.fingers for j in f.joints if j.link]
         p = self.spec.palm
-        return torch.tensor(lengths + [p.width, p.height, p.thickness], dtype=torch.float64)
+        rc = [p.corner] if p.corner_range is not None else []
+        return torch.tensor(lengths + [p.width, p.height, p.thickness] + rc,
+                            dtype=torch.float64)
 
     def keypoints_3d(self, x: Tensor) -> Tensor:
         """(B, n) -> (B, Kp, 3) palm-frame positions of the wrist, joints and tips."""

@@ -2,12 +2,14 @@
 
 State (digest eq. 2), in this order::
 
-    x = (tx, ty,  q0..q3,  theta.., dtheta..,  r..,  rw, rh, rd)
+    x = (tx, ty,  q0..q3,  theta.., dtheta..,  r..,  rw, rh, rd [, rc])
 
 ``t`` is the image translation (the wrist, px); ``q`` the unnormalised quaternion
 (w, x, y, z) carrying rotation and weak-perspective scale ``|q|²``; angles in radians,
 velocities in radians per frame. Only joint angles carry velocities (the digest's caveat at
-eq. 5: ``t`` and ``q`` follow a random walk). Pose = (t, q, theta, dtheta); shape = (r, palm).
+eq. 5: ``t`` and ``q`` follow a random walk). Pose = (t, q, theta, dtheta); shape = (r, palm,
+and ``rc`` where the model file estimates the palm's corner cut: a fraction, not px,
+:mod:`torchhand.model.palm`).
 """
 
 from __future__ import annotations
@@ -29,16 +31,20 @@ class ParameterLayout:
     dtheta: slice
     r: slice
     palm: slice
+    corner: slice  # (rc,) or empty
 
     @classmethod
-    def build(cls, joint_names: list[str], link_names: list[str]) -> "ParameterLayout":
+    def build(cls, joint_names: list[str], link_names: list[str],
+              corner: bool = False) -> "ParameterLayout":
         J, L = len(joint_names), len(link_names)
         names = (["tx", "ty", "q0", "q1", "q2", "q3"] + list(joint_names)
-                 + [f"d{j}" for j in joint_names] + list(link_names) + ["rw", "rh", "rd"])
+                 + [f"d{j}" for j in joint_names] + list(link_names) + ["rw", "rh", "rd"]
+                 + (["rc"] if corner else []))
         o = 6
+        p = o + 2 * J + L
         return cls(tuple(names), slice(0, 2), slice(2, 6), slice(o, o + J),
-                   slice(o + J, o + 2 * J), slice(o + 2 * J, o + 2 * J + L),
-                   slice(o + 2 * J + L, o + 2 * J + L + 3))
+                   slice(o + J, o + 2 * J), slice(o + 2 * J, p), slice(p, p + 3),
+                   slice(p + 3, p + 3 + int(corner)))
 
     @property
     def n(self) -> int:
@@ -51,8 +57,8 @@ class ParameterLayout:
 
     @property
     def shape(self) -> slice:
-        """Time-invariant part: link lengths and palm dimensions."""
-        return slice(self.r.start, self.palm.stop)
+        """Time-invariant part: link lengths, palm dimensions (and its corner cut)."""
+        return slice(self.r.start, self.corner.stop)
 
     def index(self, name: str) -> int:
         """Position of a parameter in the state vector, e.g. ``layout.index("r13")``."""

@@ -6,8 +6,8 @@ capsule (radius ``thickness/2`` times the image scale), the palm a box. Samples:
 
 - each capsule's two sides at ``side_fractions`` of its length, ``a + f (b - a) ± r n̂``;
 - the end cap of every finger's last link at ``cap_angles`` from its axis;
-- points along the palm box's 12 edges (``box_fractions``), of which only those on the
-  projected box's outline count.
+- points along the palm box's 12 edges (24 with its corners cut, :mod:`.palm`) at
+  ``box_fractions``, of which only those on the projected palm's outline count.
 
 A sample counts (``visible``) only where it is on the outline of the whole hand: not inside
 another part (a finger over the palm, two fingers crossing), and for the palm on its hexagon.
@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from .hand import HandModel
+from .palm import slab_normals
 
 __all__ = ["OutlineSamples"]
 
@@ -61,18 +62,18 @@ class OutlineSamples:
         ang = torch.tensor(cap_angles_deg, dtype=torch.float64) * (math.pi / 180)
         cc, aa = torch.meshgrid(caps, torch.arange(len(ang)), indexing="ij")
         self.cap_capsule, self.cap_angle = cc.reshape(-1), ang[aa.reshape(-1)]
-        # palm box edges: corners (±½ rw, {0, rh}, ±½ rd); an edge varies one coordinate
-        corners = torch.tensor([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (0.0, 1.0)
-                                for sz in (-0.5, 0.5)], dtype=torch.float64)  # (8, 3)
-        coef = []
-        bf = torch.tensor(box_fractions, dtype=torch.float64)
-        for i in range(8):
-            for j in range(i + 1, 8):
-                diff = (corners[i] != corners[j]).sum()
-                if diff == 1:
-                    for f in bf:
-                        coef.append(corners[i] + f * (corners[j] - corners[i]))
-        self.box_coef = torch.stack(coef)  # (Q, 3) multiples of (rw, rh, rd)
+        # points along the palm prism's edges (the box's 12, or 24 with its corners cut), in
+        # palm-box units; where the cut is the state rc, a + rc b
+        solid = model.palm_solid
+        bf = torch.tensor(box_fractions, dtype=torch.float64)[None, :, None]  # (1, F, 1)
+
+        def along(e):  # (E, 2, 3) -> (E · F, 3)
+            return (e[:, None, 0] + bf * (e[:, None, 1] - e[:, None, 0])).reshape(-1, 3)
+
+        if not model.estimates_corner:
+            self.box_coef, self.box_coef_rc = along(solid.edges), None  # (Q, 3)
+        else:
+            self.box_coef, self.box_coef_rc = (along(v) for v in solid.edge_terms)
         self.K = len(self.side_capsule) + len(self.cap_capsule) + len(self.box_coef)
 
     # ------------------------------------------------------------------------------------
@@ -133,12 +134,18 @@ class OutlineSamples:
         ddir = ca[..., None] * ddh[:, cc] + sa[..., None] * dnh[:, cc]
         j_cap = db[:, cc] + dirc[..., None] * dr[:, cc, None, :] + r[:, cc, None, None] * ddir
         # palm box edge points: (α rw, β rh, γ rd) in the palm frame
-        coef = self.box_coef.to(dt).to(dev)  # (Q, 3)
+        coef = self.box_coef.to(dt).to(dev)[None]  # (1, Q, 3), or (B, Q, 3) with rc
         dims = x[:, L.palm]  # (B, 3)
-        pb = coef[None] * dims[:, None]  # (B, Q, 3)
-        dpb = torch.zeros(B, len(coef), 3, n, dtype=dt, device=dev)
+        k = model.palm_corner(x)
+        if k is not None:
+            coef_rc = self.box_coef_rc.to(dt).to(dev)
+            coef = coef + k[:, None, None] * coef_rc
+        pb = coef * dims[:, None]  # (B, Q, 3)
+        dpb = torch.zeros(B, pb.shape[1], 3, n, dtype=dt, device=dev)
         pal = torch.arange(L.palm.start, L.palm.stop, device=dev)
-        dpb[:, :, torch.arange(3), pal] = coef[None].expand(B, -1, -1)
+        dpb[:, :, torch.arange(3), pal] = coef.expand(B, -1, -1)
+        if k is not None:
+            dpb[..., L.corner.start] = coef_rc[None] * dims[:, None]
         p_box, j_box = cam.project_jacobian(t, q, pb, dpb, L.t, L.q)
         p = torch.cat([p_side, p_cap, p_box], 1)
         J = torch.cat([j_side, j_cap, j_box], 1)
@@ -176,14 +183,10 @@ class OutlineSamples:
             margin = torch.where(other, self.other_finger_margin, -0.5)
             in_caps = (dist < margin[None]).any(-1)
             # the palm zonotope
-            centre, gen = model.palm_zonotope(x)  # (B, 2), (B, 3, 2)
-            g2 = (gen * gen).sum(-1)
-            small = g2 <= 1e-8 * g2.sum(-1, keepdim=True)
-            g = torch.where(small[..., None], gen.roll(-1, dims=1), gen)
-            nrm = _rot90(g)
-            nrm = nrm / nrm.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-            half = 0.5 * (nrm @ gen.mT).abs().sum(-1)  # (B, 3)
-            slab = ((p - centre[:, None]) @ nrm.mT).abs() - half[:, None]  # (B, K, 3)
+            centre, gen = model.palm_zonotope(x)  # (B, 2), (B, G, 2)
+            nrm = slab_normals(gen)
+            half = 0.5 * (nrm @ gen.mT).abs().sum(-1)  # (B, G)
+            slab = ((p - centre[:, None]) @ nrm.mT).abs() - half[:, None]  # (B, K, G)
             palm_sdf = slab.amax(-1)  # (B, K)
             is_box = torch.zeros(K, dtype=torch.bool, device=p.device)
             is_box[ns + nc:] = True

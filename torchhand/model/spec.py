@@ -2,6 +2,9 @@
 
 A model file describes a palm box and fingers, each finger a chain of revolute joints with links
 along the finger's +y axis. Units: degrees and pixels. See ``configs/models/two_finger.yaml``.
+``palm.corner`` (optional, 0 by default) cuts the box's four corners about the palm normal by
+that fraction of its width and height (:mod:`torchhand.model.palm`); ``{initial: k, range:
+[lo, hi]}`` makes the cut a shape parameter ``rc`` that the tracker estimates.
 
 Convention:
     Palm frame: origin at the wrist, x along the palm width, y towards the fingers, z along the
@@ -72,6 +75,10 @@ class PalmSpec:
     thickness: float
     ranges: dict[str, tuple[float, float]]
     outline: tuple[EdgeSpec, ...]
+    corner: float = 0.0  # the chamfer of the palm's 4 corners about its normal, a fraction of
+    # the width and of the height in [0, 0.5): 0 is the box (see torchhand.model.palm); with
+    # a range, the initial value of the estimated state ``rc``
+    corner_range: tuple[float, float] | None = None  # estimated within it, or None: fixed
 
 
 @dataclass(frozen=True)
@@ -143,11 +150,33 @@ class _Reader:
         return tuple(out)  # type: ignore
 
 
+def _corner(rd: _Reader, v: Any) -> tuple[float, tuple[float, float] | None]:
+    """``palm.corner``: a fixed fraction, or ``{initial: k, range: [lo, hi]}`` to estimate it."""
+    def fraction(v: Any, path: str) -> float:
+        k = rd.number(v, path)
+        if not 0.0 <= k < 0.5:
+            raise rd.fail(path, f"expected a fraction of the palm's width and height in "
+                                f"[0, 0.5), got {k!r}")
+        return k
+
+    if not isinstance(v, dict):
+        return fraction(v, "palm.corner"), None
+    m = rd.mapping(v, "palm.corner", {"initial", "range"}, set())
+    k = fraction(m["initial"], "palm.corner.initial")
+    lo, hi = rd.pair(m["range"], "palm.corner.range", "fractions")
+    lo, hi = fraction(lo, "palm.corner.range[0]"), fraction(hi, "palm.corner.range[1]")
+    if not lo <= k <= hi:
+        raise rd.fail("palm.corner.initial", f"expected a value in its range [{lo}, {hi}], "
+                                             f"got {k!r}")
+    return k, (lo, hi)
+
+
 def _parse(data: Any, source: str) -> ModelSpec:
     rd = _Reader(source)
     top = rd.mapping(data, "", {"name", "palm", "fingers"},
                      {"description", "constraints", "wrist_keypoint"})
-    p = rd.mapping(top["palm"], "palm", {"width", "height", "thickness"}, {"ranges", "outline"})
+    p = rd.mapping(top["palm"], "palm", {"width", "height", "thickness"},
+                   {"ranges", "outline", "corner"})
     ranges = {}
     for k, v in (p.get("ranges") or {}).items():
         if k not in PALM_DIMS:
@@ -160,7 +189,8 @@ def _parse(data: Any, source: str) -> ModelSpec:
                               rd.point(e["to"], f"palm.outline[{i}].to")))
     palm = PalmSpec(rd.number(p["width"], "palm.width", True),
                     rd.number(p["height"], "palm.height", True),
-                    rd.number(p["thickness"], "palm.thickness", True), ranges, tuple(edges))
+                    rd.number(p["thickness"], "palm.thickness", True), ranges, tuple(edges),
+                    *_corner(rd, p.get("corner", 0.0)))
     if not isinstance(top["fingers"], list) or not top["fingers"]:
         raise rd.fail("fingers", "expected a non-empty list of fingers")
     fingers = []

@@ -111,10 +111,12 @@ class NumpyHand:
         jn = [jt.name for jt in joints]
         ln = [jt.link.name for jt in joints if jt.link is not None]
         self.names = tuple(["tx", "ty", "q0", "q1", "q2", "q3"] + jn + [f"d{j}" for j in jn]
-                           + ln + list(PALM_DIMS))
+                           + ln + list(PALM_DIMS)
+                           + (["rc"] if spec.palm.corner_range is not None else []))
         self.n = n = len(self.names)
         col = {name: i for i, name in enumerate(self.names)}
-        self._palm = slice(n - 3, n)
+        self._palm = slice(col["rw"], col["rw"] + 3)  # (rc, the palm's corner cut, after it
+        # moves no observed point)
 
         # Padded per-(finger, depth) tables; index n points at an appended 0 in the state, so a
         # padding joint has angle 0 and zero axis (identity) and a link-less joint length 0.

@@ -98,10 +98,10 @@ class _Sums(torch.autograd.Function):
             k, j = at >> _T2_BITS, at & (T2 - 1)
             h = hand.index_select(0, k)
             p1 = _pixels(corners, basis, tile.index_select(0, k), j)  # (n, 3): 1, x, y
-            u = _rows_at(Fp.index_select(0, h), p1)  # (n, 3) slab coordinates
+            u = _rows_at(Fp.index_select(0, h), p1)  # (n, slabs) slab coordinates
             slab = (u.abs() - ph.index_select(0, h)).argmax(1, keepdim=True)
             g = g_all.index_select(0, i_palm)
-            row = h * 3 + slab[:, 0]
+            row = h * Fp.shape[1] + slab[:, 0]
             gFp.view(-1, 3).index_add_(0, row, (g * u.gather(1, slab)[:, 0].sign())[:, None] * p1)
             gph.view(-1).index_add_(0, row, -g)
         if tri_hp.numel() and i_cap.numel():

@@ -72,7 +72,7 @@ def _tables(grid: Grid, dtype: torch.dtype, device: torch.device) -> tuple[Tenso
 
 def _part_tables(pr: Primitives) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Capsule frames (M, S, 2, 3) (rows s, w; columns 1, x, y) with ``[half, radius]`` (M, S, 2);
-    palm slab frames (M, 3, 3) with half-widths (M, 3)."""
+    palm slab frames (M, G, 3) with half-widths (M, G) (G slabs: 3 for the box)."""
     Fc, half = _capsule_frames(pr)
     Fp, phalf = _palm_frames(pr.centre, pr.gen)
     return (Fc.contiguous(), torch.stack([half, pr.radius], -1), Fp.contiguous(),
@@ -128,7 +128,7 @@ def _pairs(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Tensor, Fp:
     d2 = e.mul_(e).addcmul_(sw[:, :, 1], sw[:, :, 1])  # (M, S, nw) squared distance
     rr = hr[..., 1] + reach
     cap_on = d2 < (rr * rr)[..., None]
-    v = (Fp.view(-1, 3) @ centres).view(M, 3, nw).abs_().sub_(ph[..., None]).amax(1)
+    v = (Fp.view(-1, 3) @ centres).view(M, -1, nw).abs_().sub_(ph[..., None]).amax(1)
     key = cap_on.sum(1, dtype=torch.int32).add_(v < reach, alpha=S + 1)  # (M, nw)
     kv, order = key.view(-1).sort(descending=True, stable=True)
     K = int((kv > 0).sum())
@@ -183,10 +183,11 @@ def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
     if Kp:
         h = hand[:Kp]
         F = _shifted(Fp.index_select(0, h), corners.index_select(0, tile[:Kp]))
-        v = (F @ basis).view(Kp, 3, -1).abs_().sub_(ph.index_select(0, h)[..., None])
+        v = (F @ basis).view(Kp, Fp.shape[1], -1).abs_().sub_(ph.index_select(0, h)[..., None])
         out = sdf[:Kp]
         torch.maximum(v[:, 0], v[:, 1], out=out)
-        torch.maximum(out, v[:, 2], out=out)
+        for i in range(2, v.shape[1]):
+            torch.maximum(out, v[:, i], out=out)
     Q = tri_hp.numel()
     if Q:
         F = _shifted(Fc.view(-1, 2, 3).index_select(0, tri_hp), corners.index_select(0, tri_tile))
@@ -295,7 +296,7 @@ def _fused_sums(capF: Tensor, hr: Tensor, idx: Tensor, palF: Tensor, ph: Tensor,
     given) each reach, in one pass for torch.compile (the gathers fuse into the loads).
 
     capF (R, 2, 3), hr (R, 2): capsule rows (hand · S + part); idx (K, c) the rows reaching each
-    pair; palF (M, 3, 3), ph (M, 3), palm (K,) the pair's hand or None; corners (n_t, 2),
+    pair; palF (M, G, 3), ph (M, G), palm (K,) the pair's hand or None; corners (n_t, 2),
     basis (3, TILE²) as :func:`_tables`; maps (R', 2, TILE²), count (R',) target tables with
     flat (K,) the pair's row; tile (K,); valid (n_t, TILE²) float, or None where every pixel
     of every tile is on the raster.
@@ -310,7 +311,7 @@ def _fused_sums(capF: Tensor, hr: Tensor, idx: Tensor, palF: Tensor, ph: Tensor,
     e = (s.abs() - h[..., 0, None]).clamp_min(0)
     sdf = (torch.sqrt(e * e + w * w) - h[..., 1, None]).amin(1)  # (K, T²)
     if palm is not None:
-        P = palF[palm]  # (K, 3, 3)
+        P = palF[palm]  # (K, G, 3)
         v = P[..., 0, None] + P[..., 1, None] * Xb + P[..., 2, None] * Yb
         sdf = torch.minimum(sdf, (v.abs() - ph[palm][..., None]).amax(1))
     m = ((torch.sigmoid(sdf * -sharpness) - _EPS) * _STRETCH).clamp(0, 1)
@@ -370,7 +371,7 @@ def _grouped_pairs(pr: Primitives, grid: Grid, reach: float, Fc: Tensor, hr: Ten
     d2 = e.mul_(e).addcmul_(sw[:, :, 1], sw[:, :, 1])
     rr = hr[..., 1] + reach
     on = (d2 < (rr * rr)[..., None]).transpose(1, 2).reshape(M * nw, S)  # (M nw, S)
-    v = (Fp.view(-1, 3) @ centres).view(M, 3, nw).abs_().sub_(ph[..., None]).amax(1)
+    v = (Fp.view(-1, 3) @ centres).view(M, -1, nw).abs_().sub_(ph[..., None]).amax(1)
     key = on.sum(1, dtype=torch.int32).add_((v < reach).view(-1), alpha=S + 1)
     p = key.nonzero()[:, 0]
     if not p.numel():
@@ -405,7 +406,8 @@ def _compiled_sums(pr: Primitives, seq: Tensor, target, sharpness: float,
     far = M * S  # the dummy capsule: sdf = 1e9 everywhere
     capF = torch.cat([Fc.view(-1, 2, 3), Fc.new_zeros(1, 2, 3)])
     hrr = torch.cat([hr.view(-1, 2), Fc.new_tensor([[0.0, -1e9]])])
-    Fp, ph = torch.cat([Fp, Fp.new_zeros(1, 3, 3)]), torch.cat([ph, ph.new_zeros(1, 3)])
+    Fp = torch.cat([Fp, Fp.new_zeros(1, *Fp.shape[1:])])  # the padding row
+    ph = torch.cat([ph, ph.new_zeros(1, ph.shape[1])])
     corners, basis = _tables(grid, Fc.dtype, Fc.device)
     valid = None if grid.all_valid else _valid(grid, Fc.dtype)
     flat = _flat_tiles(target, seq, hand, tile)

@@ -33,7 +33,8 @@ class Primitives:
         a, b: (M, S, 2) capsule segment ends (px).
         radius: (M, S) capsule radii (px).
         centre: (M, 2) palm box centre (px).
-        gen: (M, 3, 2) projected palm box edge vectors (width, height, thickness), px.
+        gen: (M, G, 2) projected palm box edge vectors (width, height, thickness), px, G = 3;
+            G = 5 where the model cuts the palm's corners (:mod:`torchhand.model.palm`).
         finger: (S,) long, the finger index of every capsule.
     """
 

@@ -3,8 +3,8 @@
 Signed distance (grid pixels, negative inside) of the union of parts is the min over parts:
 a capsule's is ``|p - a - h (b - a)| - r`` with ``h`` the clamped projection; the palm
 zonotope's is the polygon form ``max_i (|n_i · (p - c)| - ½ Σ_j |n_i · g_j|)`` over the unit
-normals ``n_i ⟂ g_i`` (three slabs whose intersection is the hexagon; exact inside and across
-edges, a slight underestimate outside near a corner).
+normals ``n_i ⟂ g_i`` (three slabs whose intersection is the hexagon, five for a palm with its
+corners cut; exact inside and across edges, a slight underestimate outside near a corner).
 
 The soft mask is ``sigmoid(-sharpness · sdf)``, stretched affinely so that it is exactly 0
 beyond ``sdf = CUT / sharpness`` and exactly 1 below ``-CUT / sharpness`` (the hard mask as
@@ -26,6 +26,7 @@ from torch import Tensor
 
 from ..core import check_float, check_shape
 from ..model.hand import HandModel
+from ..model.palm import slab_normals
 from .primitives import Primitives, project_primitives
 
 __all__ = [
@@ -159,28 +160,26 @@ def _capsule_sdf(sw: Tensor, half: Tensor, radius: Tensor) -> Tensor:
 
 
 def _palm_frames(centre: Tensor, gen: Tensor) -> tuple[Tensor, Tensor]:
-    """Slab frames (M, 3, 3) (rows: n_i · (p - c), n_i unit ⟂ g_i) and half-widths (M, 3).
+    """Slab frames (M, G, 3) (rows: n_i · (p - c), n_i unit ⟂ g_i) and half-widths (M, G) of
+    the palm zonotopes of G generators (3 for the box, :mod:`torchhand.model.palm`).
 
-    A generator near zero (the thickness edge seen end-on, the palm facing the camera) has no
-    normal: it borrows the next generator's, a supporting slab that leaves the hexagon as is.
+    Small generators borrow a normal (:func:`~torchhand.model.palm.slab_normals`).
     """
-    g2 = (gen * gen).sum(-1)  # (M, 3)
-    small = g2 <= 1e-8 * g2.sum(-1, keepdim=True)
-    g = torch.where(small[..., None], gen.roll(-1, dims=1), gen)
-    n = torch.stack([-g[..., 1], g[..., 0]], -1)
-    n = n / torch.sqrt((n * n).sum(-1, keepdim=True))
-    half = 0.5 * (n @ gen.mT).abs().sum(-1)  # (M, 3): ½ Σ_j |n_i · g_j|
+    n = slab_normals(gen)
+    half = 0.5 * (n @ gen.mT).abs().sum(-1)  # (M, G): ½ Σ_j |n_i · g_j|
     return torch.cat([-(n @ centre[..., None]), n], -1), half
 
 
 def _palm_sdf(v: Tensor, half: Tensor) -> Tensor:
-    """max over slabs of ``|n_i · (p - c)| - half_i``: v (3, ..., P), half (..., 3) -> (..., P)."""
-    h = half.movedim(-1, 0)[..., None]  # (3, ..., 1)
+    """max over slabs of ``|n_i · (p - c)| - half_i``: v (G, ..., P), half (..., G) -> (..., P)."""
+    h = half.movedim(-1, 0)[..., None]  # (G, ..., 1)
     if torch.is_grad_enabled() and v.requires_grad:
         return (v.abs() - h).amax(0)
     v = v.abs_().sub_(h)
     m = torch.maximum(v[0], v[1])
-    return torch.maximum(m, v[2], out=m)
+    for i in range(2, v.shape[0]):
+        torch.maximum(m, v[i], out=m)
+    return m
 
 
 def _apply(F: Tensor, pts: Tensor) -> Tensor:
@@ -253,10 +252,11 @@ def general_tiled_sdf(pr: Primitives, grid: Grid, cutoff: float) -> tuple[Tensor
         v = _capsule_sdf(sw, P[:, 6], P[:, 7])  # (Qc, TILE²)
         sdf = _merge_min(sdf, pair_id[cm, ct], v)
     if pm.numel():
+        G = Fp.shape[1]
         P = torch.cat([Fp.flatten(-2), half], -1)[pm]
         c = corner[pt]
-        v = _palm_sdf(_apply(_at_corner(P[:, :9].view(-1, 3, 3), c[:, 0], c[:, 1]), grid.basis),
-                      P[:, 9:])
+        v = _palm_sdf(_apply(_at_corner(P[:, :3 * G].view(-1, G, 3), c[:, 0], c[:, 1]),
+                             grid.basis), P[:, 3 * G:])
         sdf = _merge_min(sdf, pair_id[pm, pt], v)
     return hand, tile, sdf
 

@@ -122,7 +122,7 @@ def ambiguity_sequences(model: HandModel, shape: Tensor, T: int, seed: int, *,
     x[..., L.q] = q
     x[..., L.theta] = theta
     x[..., L.dtheta] = dtheta
-    x[..., L.shape] = shape.to(torch.float64)[:, None, :]
+    x[..., L.shape] = model.full_shape(shape.to(torch.float64))[:, None, :]
     A, upper, lower = model.constraints.tensors(x)
     ax = x.reshape(-1, L.n) @ A.T
     slack = torch.minimum(upper - ax, ax - lower).amin()

@@ -134,7 +134,8 @@ def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.
 
     Args:
         model: the hand.
-        shape: (B, S+3) or (S+3,) link lengths and palm size (px) of each sequence's hand.
+        shape: (B, S+3) or (S+3,) link lengths and palm size (px) of each sequence's hand
+            (and its palm's corner cut where the model estimates it; left out: the box).
         T: frames.
         generator: seeds everything drawn here.
 
@@ -142,7 +143,7 @@ def synthesize_motion(model: HandModel, shape: Tensor, T: int, generator: torch.
         (B, T, n) states; velocities are the central differences of the angles.
     """
     L = model.layout
-    shape = shape.to(dtype)
+    shape = model.full_shape(shape.to(dtype))
     B = shape.shape[0] if shape.dim() == 2 else 1
     shape = shape.expand(B, -1)
     J = len(model.joint_names)

@@ -3,9 +3,10 @@
 Only the model's FK points and camera are shared with the soft rasteriser. Each finger link is
 filled as a stadium polygon (the capsule's outline: two half circles joined by straight sides,
 ``cv2.fillConvexPoly``), the palm box as the convex hull of its 8 projected corners
-(``cv2.convexHull``). Optional ragged boundaries dilate or erode the clean mask by one pixel
-(3×3 cross) where a smooth seeded noise field is high or low, so the edge wanders by ±1 px along
-the contour. ``hide`` leaves one finger out of a frame (occluded behind the palm).
+(``cv2.convexHull``; the 16 of its prism where the model cuts the palm's corners). Optional
+ragged boundaries dilate or erode the clean mask by one pixel (3×3 cross) where a smooth seeded
+noise field is high or low, so the edge wanders by ±1 px along the contour. ``hide`` leaves
+one finger out of a frame (occluded behind the palm).
 
 Convention:
     Masks are uint8 {0, 1}. Pixel ``(i, j)`` of a mask rendered at ``scale`` has its centre at
@@ -35,8 +36,9 @@ def camera_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | None 
 
     Args:
         x: (M, n) states.
-        palm_points: optional (K, 3) points in units of the palm box (x across its width, y
-            from the wrist (0) to the finger bases (1), z through its thickness).
+        palm_points: optional (K, 3) or per state (M, K, 3) points in units of the palm box
+            (x across its width, y from the wrist (0) to the finger bases (1), z through its
+            thickness).
 
     Returns:
         ``(points (M, P, 3), box (M, 8 + K, 3), t (M, 2), px_per_model (M,))`` float64: x, y
@@ -52,7 +54,10 @@ def camera_geometry(model: HandModel, x: Tensor, palm_points: np.ndarray | None 
         sx, sy, sz = np.meshgrid([-0.5, 0.5], [0.0, 1.0], [-0.5, 0.5], indexing="ij")
         unit = np.stack([sx, sy, sz], -1).reshape(8, 3)
         if palm_points is not None:
-            unit = np.concatenate([unit, np.asarray(palm_points, np.float64)])
+            pp = np.asarray(palm_points, np.float64)
+            if pp.ndim == 3:
+                unit = np.broadcast_to(unit, (len(pp),) + unit.shape)
+            unit = np.concatenate([unit, pp], -2)
         box = torch.tensor(unit) * x[:, L.palm].double()[:, None]  # (M, 8 + K, 3)
         box = model.camera.to_camera(q, box).numpy()
         qq = (q ** 2).sum(-1).numpy()
@@ -90,9 +95,19 @@ def primitive_polygons(model: HandModel, x: Tensor, scale: float = 1.0
         scale: mask pixels per image pixel.
 
     Returns:
-        ``(stadiums (M, S, 2 ARC, 2), corners (M, 8, 2), finger (S,))`` float64, float64, int.
+        ``(stadiums (M, S, 2 ARC, 2), corners (M, V, 2), finger (S,))`` float64, float64, int:
+        the palm's V corners are the box's 8, or its prism's 16 where the model cuts them
+        (:attr:`~torchhand.model.hand.HandModel.palm_solid`).
     """
-    img, corners, px_per_model = projected_geometry(model, x)
+    solid, k = model.palm_solid, model.palm_corner(x)
+    if k is not None:  # each state's own cut
+        a, b = solid.vertex_terms
+        prism = (a[None] + k.detach().double()[:, None, None] * b[None]).numpy()
+        img, _, px_per_model, corners = projected_geometry(model, x, prism)
+    elif solid.is_box:
+        img, corners, px_per_model = projected_geometry(model, x)
+    else:
+        img, _, px_per_model, corners = projected_geometry(model, x, solid.vertices.numpy())
     lk = model.links
     s_idx, e_idx, thick, finger = (v.numpy() for v in (lk.start, lk.end, lk.thickness,
                                                         lk.finger))
@@ -126,7 +141,7 @@ def _shrink_convex(poly: np.ndarray, d: float) -> np.ndarray:
 
 def fill_mask(stadiums: np.ndarray, corners: np.ndarray, height: int, width: int,
               keep: np.ndarray | None = None, supersample: int = 1) -> np.ndarray:
-    """One hard mask: stadiums (S, V, 2), corners (8, 2), keep (S,) bool -> (H, W) uint8.
+    """One hard mask: stadiums (S, V, 2), corners (C, 2), keep (S,) bool -> (H, W) uint8.
 
     ``cv2.fillConvexPoly`` also sets the pixels its outline crosses, about half a pixel
     outside the polygon: at ``supersample`` f > 1 the polygons are filled f times finer,

@@ -84,6 +84,9 @@ class TrackerConfig:
     """px, initial std of each link length (the rough shape's uncertainty)."""
     init_palm_std: float = 3.0
     """px, initial std of each palm dimension."""
+    init_corner_std: float = 0.1
+    """initial std of the palm's corner cut ``rc`` (a fraction of its width and height),
+    where the model file estimates it."""
     init_size_std: float = 0.08
     """relative std of a common size factor shared by all lengths and palm dimensions
     (people differ first in overall size: a large hand has long fingers *and* a wide palm).

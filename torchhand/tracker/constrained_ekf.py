@@ -62,7 +62,8 @@ def initial_belief(model: HandModel, pose: Tensor, shape: Tensor, cfg: TrackerCo
 
     Args:
         pose: (B, 6 + 2J) translation, quaternion, angles (rad), velocities (rad/frame).
-        shape: (B, S + 3) or (S + 3,) link lengths and palm size, px.
+        shape: (B, S + 3) or (S + 3,) link lengths and palm size, px (S + 4 with the palm's
+            corner cut where the model estimates it).
 
     Returns:
         ``(mean (B, n), cov (B, n, n))`` with the ``init_*`` stds of ``cfg``.
@@ -77,8 +78,10 @@ def initial_belief(model: HandModel, pose: Tensor, shape: Tensor, cfg: TrackerCo
     std[L.dtheta] = math.radians(cfg.init_velocity_std_deg)
     std[L.r] = cfg.init_length_std
     std[L.palm] = cfg.init_palm_std
+    std[L.corner] = cfg.init_corner_std
     cov = torch.diag_embed(std**2).expand(B, -1, -1).clone()
     size = cfg.init_size_std * mean[:, L.shape]  # (B, S + 3) common-size direction
+    size[:, L.corner.start - L.r.start:L.corner.stop - L.r.start] = 0  # rc: a fraction
     cov[:, L.shape, L.shape] += size.unsqueeze(-1) * size.unsqueeze(-2)
     return mean, cov
 

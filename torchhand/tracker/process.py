@@ -46,7 +46,7 @@ def process_noise(layout: ParameterLayout, cfg: TrackerConfig, dtype=torch.float
     Q[th, dth] = 0.5 * sa2
     Q[dth, th] = 0.5 * sa2
     Q[dth, dth] = sa2
-    sh = idx[layout.shape]
+    sh = idx[layout.r.start:layout.palm.stop]  # px: not the corner cut (a fraction)
     Q[sh, sh] = cfg.shape_drift_std**2
     return Q
 
