@@ -204,3 +204,17 @@ def test_the_pipeline_refuses_a_bad_palm_corner(bad):
 
     with pytest.raises(ValueError, match="PipelineConfig.palm_corner"):
         PipelineConfig(palm_corner=bad)
+
+
+def test_keypoints_and_lines_do_not_see_the_cut(scene):
+    """The observation h(x) (keypoints and palm lines) of the model with rc is the box model's,
+    its Jacobian's rc column zero; the NumPy reference names rc last too."""
+    from torchhand.reference.numpy_hand import NumpyHand
+
+    m, x = scene
+    est, xe = _estimating(m, x)
+    assert_close(est.observation(xe), m.observation(x), rtol=0, atol=0)
+    J = est.observation.jacobian(xe)
+    assert_close(J[..., :-1], m.observation.jacobian(x), rtol=0, atol=0)
+    assert (J[..., -1] == 0).all()
+    assert NumpyHand(est.spec).names == est.layout.names

@@ -115,8 +115,8 @@ class NumpyHand:
                            + (["rc"] if spec.palm.corner_range is not None else []))
         self.n = n = len(self.names)
         col = {name: i for i, name in enumerate(self.names)}
-        self._palm = slice(col["rw"], col["rw"] + 3)  # (rc, the palm's corner cut, after it
-        # moves no observed point)
+        # rw, rh, rd; an rc after them (the palm's corner cut) moves no observed point
+        self._palm = slice(col["rw"], col["rw"] + 3)
 
         # Padded per-(finger, depth) tables; index n points at an appended 0 in the state, so a
         # padding joint has angle 0 and zero axis (identity) and a link-less joint length 0.
