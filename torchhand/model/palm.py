@@ -59,11 +59,6 @@ class PalmSolid:
     def is_box(self) -> bool:
         return self.corner == 0.0 and not self.estimated
 
-    @property
-    def G(self) -> int:
-        """Generators of the palm's zonotope."""
-        return 3 if self.is_box else 5
-
     @cached_property
     def mix_terms(self) -> tuple[Tensor, Tensor]:
         return torch.tensor(_MIX_A, dtype=_F64), torch.tensor(_MIX_B, dtype=_F64)
