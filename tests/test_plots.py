@@ -181,3 +181,11 @@ def test_plot_calibration(tmp_path):
     with pytest.raises(ValueError, match="as many fractions"):
         plot_calibration({"x": (k, (0.5,))}, tmp_path / "d.png")
     assert not (tmp_path / "d.png").exists()
+
+
+def test_each_parameter_panel_names_its_unit():
+    from torchhand.plots import _unit
+
+    assert _unit("theta13") == ("deg", pytest.approx(180 / np.pi))
+    assert _unit("r13")[0] == "px" and _unit("rw")[0] == "px"
+    assert _unit("rc") == ("fraction", 1.0)  # the palm's corner cut is no length

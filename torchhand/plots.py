@@ -106,6 +106,8 @@ def _unit(name: str) -> tuple[str, float]:
         return "deg", 180 / math.pi
     if name[:1] == "q" and name[1:].isdigit():
         return "", 1.0  # quaternion components (their squared norm is the scale)
+    if name == "rc":
+        return "fraction", 1.0  # the palm's corner cut, of its width and height
     return "px", 1.0
 
 
