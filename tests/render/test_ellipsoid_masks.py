@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from tests._helpers.looks import check_mirror_drawn_alike, check_seeded_ragged_and_hidden
 from tests._helpers.scenes import experiment_states
 from torchhand.features import extract_features
 from torchhand.model.camera import Camera
-from torchhand.model.symmetry import mirror_symmetry
 from torchhand.synth import EllipsoidHand, render_ellipsoid_masks, render_masks
 from torchhand.synth.ellipsoids import spheroid_ellipses, superellipsoid_points
 from torchhand.synth.silhouettes import camera_geometry
@@ -102,28 +102,15 @@ def test_the_features_see_its_fingers_and_drop_its_specks(scene):
 
 def test_seeded_edges_specks_and_a_hidden_finger(scene):
     m, x = scene
-    a = render_ellipsoid_masks(m, x, H, W, seed=5)
-    np.testing.assert_array_equal(a, render_ellipsoid_masks(m, x, H, W, seed=5))
-    clean = render_ellipsoid_masks(m, x, H, W, seed=5, ragged=False)
-    assert 0 < (a != clean).mean() < 0.02
+    a = check_seeded_ragged_and_hidden(render_ellipsoid_masks, m, x, H, W)
     n_parts = [cv2.connectedComponents(v)[0] - 1 for v in a.reshape(-1, H, W)]
     assert max(n_parts) > 1  # a speck apart from the hand
-    hide = np.full(x.shape[:2], -1)
-    hide[0, 1] = 0
-    h = render_ellipsoid_masks(m, x, H, W, seed=5, ragged=False, hide=hide)
-    assert h[0, 1].sum() < clean[0, 1].sum() - 200
-    np.testing.assert_array_equal(np.delete(h.reshape(-1, H, W), 1, 0),
-                                  np.delete(clean.reshape(-1, H, W), 1, 0))
 
 
 def test_the_ellipsoid_hand_keeps_the_image_symmetry(scene):
     """The experiment scores two_finger up to its mirror labelling: both labellings must be
     drawn alike."""
-    m, x = scene
-    sym = mirror_symmetry(m)
-    a = render_ellipsoid_masks(m, x, H, W, seed=1, ragged=False)
-    b = render_ellipsoid_masks(m, sym.apply(x), H, W, seed=1, ragged=False)
-    assert (a != b).mean() < 1e-4
+    check_mirror_drawn_alike(render_ellipsoid_masks, *scene, H, W)
 
 
 def test_the_ellipses_sit_on_the_links(scene):

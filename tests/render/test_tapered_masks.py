@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from tests._helpers.looks import check_mirror_drawn_alike, check_seeded_ragged_and_hidden
 from tests._helpers.scenes import experiment_states
 from torchhand.features import extract_features
-from torchhand.model.symmetry import mirror_symmetry
 from torchhand.synth import TaperedHand, render_masks, render_tapered_masks
 
 H, W = 240, 320
@@ -58,28 +58,13 @@ def test_a_forearm_runs_out_of_the_image_and_the_features_see_it(scene):
 
 
 def test_seeded_ragged_and_hidden_finger(scene):
-    m, x = scene
-    a = render_tapered_masks(m, x, H, W, seed=5)
-    np.testing.assert_array_equal(a, render_tapered_masks(m, x, H, W, seed=5))
-    clean = render_tapered_masks(m, x, H, W, seed=5, ragged=False)
-    assert 0 < (a != clean).mean() < 0.02
-    hide = np.full(x.shape[:2], -1)
-    hide[0, 1] = 0
-    h = render_tapered_masks(m, x, H, W, seed=5, ragged=False, hide=hide)
-    assert h[0, 1].sum() < clean[0, 1].sum() - 200
-    np.testing.assert_array_equal(np.delete(h.reshape(-1, H, W), 1, 0),
-                                  np.delete(clean.reshape(-1, H, W), 1, 0))
+    check_seeded_ragged_and_hidden(render_tapered_masks, *scene, H, W)
 
 
 def test_the_tapered_hand_keeps_the_image_symmetry(scene):
     """The experiment's metric scores two_finger up to its mirror labelling: this renderer too
     must draw both labellings alike."""
-    m, x = scene
-    sym = mirror_symmetry(m)
-    look = TaperedHand(forearm=2.0)
-    a = render_tapered_masks(m, x, H, W, seed=1, look=look, ragged=False)
-    b = render_tapered_masks(m, sym.apply(x), H, W, seed=1, look=look, ragged=False)
-    assert (a != b).mean() < 1e-4  # at most a few rounding pixels
+    check_mirror_drawn_alike(render_tapered_masks, *scene, H, W, look=TaperedHand(forearm=2.0))
 
 
 def test_a_pinhole_camera_far_away_is_the_weak_perspective_one(scene):

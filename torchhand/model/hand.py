@@ -106,9 +106,10 @@ class HandModel:
         """The same hand with its palm's corners cut by ``corner`` (the model file's
         ``palm.corner``, a fraction in [0, 0.5); :mod:`torchhand.model.palm`), or with
         ``estimate`` (lo, hi), the cut a state ``rc`` in that range starting from ``corner``."""
-        for name, v in (("corner", corner), *(() if estimate is None else
-                                              (("estimate[0]", estimate[0]),
-                                               ("estimate[1]", estimate[1])))):
+        named = [("corner", corner)]
+        if estimate is not None:
+            named += [("estimate[0]", estimate[0]), ("estimate[1]", estimate[1])]
+        for name, v in named:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 0.5:
                 raise ValueError(f"{name}: expected a fraction of the palm's width and height "
                                  f"in [0, 0.5), got {v!r}")
@@ -125,7 +126,7 @@ class HandModel:
     def palm_solid(self) -> PalmSolid:
         """The palm's prism (:class:`~torchhand.model.palm.PalmSolid`): the box, or the box
         with its corners cut by the model file's ``palm.corner``."""
-        return PalmSolid(self.spec.palm.corner, self.spec.palm.corner_range is not None)
+        return PalmSolid(self.spec.palm.corner, self.estimates_corner)
 
     @property
     def estimates_corner(self) -> bool:

@@ -118,10 +118,7 @@ def slab_normals(gen: Tensor) -> Tensor:
     g2 = (gen * gen).sum(-1)  # (..., G)
     small = g2 <= 1e-8 * g2.sum(-1, keepdim=True)
     g = torch.where(small[..., None], gen.roll(-1, dims=-2), gen)
-    still = small & small.roll(-1, dims=-1)
-    if bool(still.any()):
-        longest = gen.gather(-2, g2.argmax(-1, keepdim=True)[..., None].expand(
-            *gen.shape[:-2], 1, 2))
-        g = torch.where(still[..., None], longest, g)
+    longest = gen.gather(-2, g2.argmax(-1)[..., None, None].expand(*gen.shape[:-2], 1, 2))
+    g = torch.where((small & small.roll(-1, dims=-1))[..., None], longest, g)
     n = torch.stack([-g[..., 1], g[..., 0]], -1)
     return n / torch.sqrt((n * n).sum(-1, keepdim=True))

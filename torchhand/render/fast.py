@@ -184,10 +184,7 @@ def _union(grid: Grid, Fc: Tensor, hr: Tensor, Fp: Tensor, ph: Tensor, pairs,
         h = hand[:Kp]
         F = _shifted(Fp.index_select(0, h), corners.index_select(0, tile[:Kp]))
         v = (F @ basis).view(Kp, Fp.shape[1], -1).abs_().sub_(ph.index_select(0, h)[..., None])
-        out = sdf[:Kp]
-        torch.maximum(v[:, 0], v[:, 1], out=out)
-        for i in range(2, v.shape[1]):
-            torch.maximum(out, v[:, i], out=out)
+        torch.amax(v, 1, out=sdf[:Kp])
     Q = tri_hp.numel()
     if Q:
         F = _shifted(Fc.view(-1, 2, 3).index_select(0, tri_hp), corners.index_select(0, tri_tile))

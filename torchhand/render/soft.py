@@ -175,11 +175,7 @@ def _palm_sdf(v: Tensor, half: Tensor) -> Tensor:
     h = half.movedim(-1, 0)[..., None]  # (G, ..., 1)
     if torch.is_grad_enabled() and v.requires_grad:
         return (v.abs() - h).amax(0)
-    v = v.abs_().sub_(h)
-    m = torch.maximum(v[0], v[1])
-    for i in range(2, v.shape[0]):
-        torch.maximum(m, v[i], out=m)
-    return m
+    return v.abs_().sub_(h).amax(0)
 
 
 def _apply(F: Tensor, pts: Tensor) -> Tensor:
