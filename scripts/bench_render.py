@@ -5,7 +5,10 @@
 
 What is timed, at 64×64 and 128×128, for N = 4096 candidates of ``two_finger`` (random poses
 around one true pose: wrist ±3 px, joint angles ±0.1 rad, a little rotation and scale), scored
-against one ragged OpenCV-rendered mask of the true pose:
+against one ragged OpenCV-rendered mask of the true pose. The palm is drawn as the silhouette
+tracker draws it: its corners cut by ``--palm-corner`` (default the pipeline's starting
+``PipelineConfig.palm_corner``, 0.1; an octagonal prism of five slabs), 0 for the model
+file's box (three slabs):
 
 * ``torchhand``: ``energy_of_primitives`` (tiled soft raster fused with the IoU + truncated
   distance-transform score) from the candidates' projected primitives, float32, eager, under
@@ -23,8 +26,9 @@ against one ragged OpenCV-rendered mask of the true pose:
   coarse refinement needs it; ``torchhand_general_grad`` the same through autograd of the
   general path, its peer in the same run (``grad_ratio_analytic_vs_autograd_{64,128}``).
 * ``opencv``: the peer, one image at a time: ``cv2.fillConvexPoly`` of the same primitives
-  (6 stadium polygons and the palm's ``cv2.convexHull``, 8-bit sub-pixel coordinates prepared
-  beforehand, as the torchhand row gets its primitives) and IoU against the mask in NumPy.
+  (6 stadium polygons and the palm's ``cv2.convexHull`` of its 8 or 16 corners, 8-bit
+  sub-pixel coordinates prepared beforehand, as the torchhand row gets its primitives) and
+  IoU against the mask in NumPy.
 
 ``render_ratio_vs_opencv_{64,128}`` = torchhand / opencv (both from primitives, default path);
 ``render_ratio_vs_opencv_compiled_{64,128}`` the same for the compiled kernel. Every figure
@@ -62,6 +66,7 @@ from torchhand.render.score import energy_of_primitives
 from torchhand.render.soft import auto_chunk, grid_primitives
 from torchhand.synth import Motion, synthesize_motion
 from torchhand.synth.silhouettes import SHIFT, fixed_point, primitive_polygons, render_masks
+from torchhand.track import PipelineConfig
 
 MODEL = "two_finger"
 N = 4096
@@ -160,6 +165,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", type=Path, help="write (merge) results into this file")
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--palm-corner", type=float, default=PipelineConfig().palm_corner[0],
+                    help="the palm's corners cut by this fraction (default: the silhouette "
+                         "pipeline's start, %(default)s; 0: the model file's box)")
     ap.add_argument("--no-compile", action="store_true",
                     help="skip the opt-in torch.compile kernel (compiling takes seconds)")
     ap.add_argument("--no-track", action="store_true",
@@ -167,7 +175,11 @@ def main(argv=None) -> dict:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     repeats = 3 if a.quick else 7
+    if not 0 <= a.palm_corner < 0.5:
+        ap.error(f"--palm-corner: expected a fraction in [0, 0.5), got {a.palm_corner}")
     model = load_model(MODEL)
+    if a.palm_corner > 0:  # fixed, not a state: the candidates' states stay the file's
+        model = model.with_palm_corner(a.palm_corner)
     x0, x = scene(model, N, SEED)
     rows, res_out = {}, {}
     for res in RESOLUTIONS:
@@ -203,17 +215,19 @@ def main(argv=None) -> dict:
     if not a.no_track:  # end-to-end tracked frames per second from masks, coarse stage included
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from bench_track import measure as measure_track
-        from torchhand.track import PipelineConfig
 
         frames, reps = (3, 1) if a.quick else (5, 3)
-        measure_track(model, 1, 1, 1, PipelineConfig())  # untimed: the first call's set-up
+        # the file's model: the pipeline adds its own estimated corner cut
+        file_model = load_model(MODEL)
+        measure_track(file_model, 1, 1, 1, PipelineConfig())  # untimed: the first call's set-up
         for B in (1, 256):
-            t = measure_track(model, B, frames, reps, PipelineConfig())
+            t = measure_track(file_model, B, frames, reps, PipelineConfig())
             rows[f"track_B{B}"] = t
             res_out[f"track_fps_B{B}"] = t["fps"]
             print(f"tracking from masks, B={B}: {t['fps']:.1f} frames/s aggregate", flush=True)
     result = {**res_out, "rows": rows, "units": "images/s (candidates rendered and scored)",
               "config": {"model": MODEL, "candidates": N, "image_px": IMAGE,
+                         "palm_corner": a.palm_corner,
                          "threads": a.threads, "repeats": repeats, "statistic": "median",
                          "torch": torch.__version__, "opencv": cv2.__version__,
                          "python": platform.python_version(), "cpus": os.cpu_count()}}
