@@ -177,9 +177,9 @@ def main(argv=None) -> dict:
     repeats = 3 if a.quick else 7
     if not 0 <= a.palm_corner < 0.5:
         ap.error(f"--palm-corner: expected a fraction in [0, 0.5), got {a.palm_corner}")
-    model = load_model(MODEL)
-    if a.palm_corner > 0:  # fixed, not a state: the candidates' states stay the file's
-        model = model.with_palm_corner(a.palm_corner)
+    file_model = load_model(MODEL)
+    # fixed, not a state: the candidates' states stay the file's
+    model = file_model.with_palm_corner(a.palm_corner) if a.palm_corner > 0 else file_model
     x0, x = scene(model, N, SEED)
     rows, res_out = {}, {}
     for res in RESOLUTIONS:
@@ -218,7 +218,6 @@ def main(argv=None) -> dict:
 
         frames, reps = (3, 1) if a.quick else (5, 3)
         # the file's model: the pipeline adds its own estimated corner cut
-        file_model = load_model(MODEL)
         measure_track(file_model, 1, 1, 1, PipelineConfig())  # untimed: the first call's set-up
         for B in (1, 256):
             t = measure_track(file_model, B, frames, reps, PipelineConfig())

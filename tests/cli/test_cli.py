@@ -294,8 +294,11 @@ def test_thin_fingers_are_warned_of_in_the_summary_and_on_stderr(tmp_path, keypo
 
 def test_ctrl_c_exits_130_and_keeps_finished(tmp_path, keypoint_set):
     out = tmp_path / "int"
+    # a child of a background job inherits SIGINT ignored, and Python then keeps it so: give
+    # the fit the default disposition, as a terminal's foreground process has
     p = subprocess.Popen(_fit_cmd(keypoint_set, out), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.glob("seq_*.npz")):
         time.sleep(0.01)
