@@ -343,7 +343,9 @@ class PipelineConfig:
     0.929 / 0.897 -> 0.952 / 0.929, 5.05 / 5.60 -> 5.13 / 4.98°, 3.5° -> 3.7 / 3.0° (rc ends
     at 0.03); the ellipsoid hand 0.829 / 0.814 -> 0.911 / 0.921, 7.35 / 7.30 -> 5.96 / 4.86°,
     13.1° -> 6.5 / 3.3° (rc 0.23); the tapered hand 0.920 / 0.865 -> 0.917 / 0.861, 5.54 /
-    6.45 -> 5.50 / 5.94° (rc 0.12)."""
+    6.45 -> 5.50 / 5.94° (rc 0.12), but over 50 seeds per user 0.913 / 0.944 -> 0.889 /
+    0.899: the cut costs tapering fingers, on a sharp box palm as much (docs/measurements.md,
+    the cause not found)."""
     start_at_coarse: bool = True
     """the most probable hypothesis' iterated update starts at the best coarse match (the
     prior is still the prediction): a far-off prediction is outside the outline's pull. The
