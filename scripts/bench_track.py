@@ -11,8 +11,9 @@ belief at the first frame (the first-frame search is a one-off and timed apart),
 repeats, for B = 1 and B = 256. Keys: ``track_fps_B1``, ``track_fps_B256`` (the default
 pipeline, the palm's corner cut estimated), ``track_fps_box_palm_B1``,
 ``track_fps_box_palm_B256`` (the model file's box palm, ``palm_corner`` None: what the cut
-costs), ``track_fps_compiled_B1``, ``track_fps_compiled_B256`` (the same with
-``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
+costs), ``track_fps_no_taper_B1``, ``track_fps_no_taper_B256`` (``adapt_finger_taper``
+off: what reading the fingers' taper costs), ``track_fps_compiled_B1``,
+``track_fps_compiled_B256`` (the same with ``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
 refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
 ``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
@@ -74,8 +75,8 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
             "stage_seconds": stages[i]}
 
 
-VARIANTS = ("default", "box_palm", "no_halving", "steps16", "kept8", "no_turns", "no_refine",
-            "compiled")
+VARIANTS = ("default", "box_palm", "no_taper", "no_halving", "steps16", "kept8", "no_turns",
+            "no_refine", "compiled")
 
 
 def main(argv=None) -> int:
@@ -106,6 +107,7 @@ def main(argv=None) -> int:
                                 coarse=dataclasses.replace(cfg.coarse, keep=8))
     variants = {"default": cfg,
                 "box_palm": dataclasses.replace(cfg, palm_corner=None),
+                "no_taper": dataclasses.replace(cfg, adapt_finger_taper=False),
                 "no_halving": dataclasses.replace(cfg, track_refine_halvings=0),
                 "steps16": dataclasses.replace(cfg, track_refine_steps=16),
                 "kept8": kept8, "no_turns": no_turns,

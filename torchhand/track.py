@@ -34,13 +34,14 @@ from .coarse.spread import candidate_spread, cover
 from .coarse.search import (CoarseConfig, CoarseMatcher, CoarseResult, block_search,
                             joint_distance, merge, palm_turns, subset_target)
 from .core import check_shape
-from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm
+from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm, extract_features
 from .features.cleanup import as_mask_batch
 from .features.distance import SignedDistance
 from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
+from .render import hard_silhouettes, project_primitives
 from .resample import StateScaling, hand_sizes, resample_factors, resample_masks
 from .tracker import TrackerConfig, initial_belief
 from .tracker.hypotheses import HypothesisSet, MultiHypothesisEKF
@@ -310,6 +311,25 @@ class PipelineConfig:
     hand (the shape has settled by then)."""
     adapt_thin_after_frames: int = 5
     """frames of widths before ``adapt_thin_fingers_below`` may act (>= 1)."""
+    adapt_finger_taper: bool = True
+    """each sequence's model fingers narrow toward their tips as its silhouettes' do: every
+    ``taper_every`` frames the tracked estimate is drawn with the model's own capsules and
+    its protrusions' taper (:attr:`~torchhand.features.HandFeatures.taper`, median over the
+    fingers) is compared with the image's; ``taper_gain`` of the difference is added to the
+    sequence's taper (:meth:`~torchhand.model.hand.HandModel.finger_taper`, within
+    ±``taper_limit``), which scales the link radii of the coarse energy and the outline
+    samples from the next frame on. Both readings go through the same extractor, so its own
+    bias cancels: the model's taper is moved until its silhouette reads as the image's."""
+    taper_every: int = 4
+    """frames between the taper's readings (>= 1)."""
+    taper_gain: float = 0.3
+    """share of a reading's difference the taper takes (in (0, 1]). One frame's reading is
+    noisy (a std of ~0.4-0.5 on the experiment's fingers, ~11 px wide with ±1 px ragged
+    edges), so several are averaged; the running mean of every frame's reading instead
+    (its k-th reading's share ``1 / k``, at least 0.05) did worse, 50 seeds per user:
+    recall +0.003 / -0.005 on the model's own / the tapered hand's masks."""
+    taper_limit: float = 0.8
+    """the taper's bound either way (relative width change from base to tip)."""
     working_size_px: float = 70.0
     """the hand size (px, the square root of the silhouette's area,
     :func:`torchhand.resample.hand_size`) the pixel settings are tuned for: the silhouette
@@ -376,10 +396,19 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"PipelineConfig.{name}: expected an int >= 0, got {v!r}")
-        a = self.adapt_thin_after_frames
-        if isinstance(a, bool) or not isinstance(a, int) or a < 1:
-            raise ValueError(f"PipelineConfig.adapt_thin_after_frames: expected an int >= 1, got "
-                             f"{a!r}")
+        for name in ("adapt_thin_after_frames", "taper_every"):
+            a = getattr(self, name)
+            if isinstance(a, bool) or not isinstance(a, int) or a < 1:
+                raise ValueError(f"PipelineConfig.{name}: expected an int >= 1, got {a!r}")
+        for name, lo, want in (("taper_gain", 0.0, "(0, 1]"), ("taper_limit", -1.0, "[0, 1]")):
+            v = getattr(self, name)  # the gain above 0, the limit at 0 or above
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= 1 \
+                    or (lo < 0 and v < 0):
+                raise ValueError(f"PipelineConfig.{name}: expected a number in {want}, got "
+                                 f"{v!r}")
+        if not isinstance(self.adapt_finger_taper, bool):
+            raise ValueError(f"PipelineConfig.adapt_finger_taper: expected true or false, got "
+                             f"{self.adapt_finger_taper!r}")
         it = self.contour_iterations
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise ValueError(f"PipelineConfig.contour_iterations: expected an int >= 1, got "
@@ -453,6 +482,8 @@ class SilhouetteTrack:
     # image pixel: finer than CoarseConfig.grid_scale for small hands
     candidate_energy: Tensor | None = None  # (B, T, K) each kept candidate's silhouette
     # energy (inf in a slot no candidate fills), in the order of ``candidates``
+    finger_taper: Tensor | None = None  # (B, T) how much the model's fingers narrow from base
+    # to tip after each frame, which the next frame uses (adapt_finger_taper; 0: the file's)
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -798,7 +829,8 @@ class SilhouetteTracker:
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
                         start: Tensor | None = None, secs: dict | None = None,
-                        finger_scale: Tensor | None = None) -> HypothesisSet:
+                        finger_scale: Tensor | None = None, link_factor: Tensor | None = None
+                        ) -> HypothesisSet:
         """Iterated EKF update of every hypothesis with the silhouette boundary: each visible
         outline sample's signed distance to the mask boundary should be 0 (std
         ``contour_std``, inflated for large residuals so a mismatched part pulls gently), its
@@ -811,7 +843,8 @@ class SilhouetteTracker:
                             iterations=cfg.contour_iterations,
                             backtracks=cfg.contour_backtracks, retract=self.filter.ekf.retract,
                             start=start, start_belief=hs.best,
-                            cov_factor=cfg.contour_cov_factor, finger_scale=finger_scale)
+                            cov_factor=cfg.contour_cov_factor, finger_scale=finger_scale,
+                            link_factor=link_factor)
         if secs is not None:  # how often the step control acted
             for key, v in (("halved", up.halved), ("refused", up.refused),
                            ("from_start", up.from_start)):
@@ -831,6 +864,27 @@ class SilhouetteTracker:
                 B, H, n, K + 1)
         return hs.replace(mean=up.mean.reshape(B, H, n), cov=up.cov.reshape(B, H, n, n),
                           log_weight=lw, bias_gain=M)
+
+    def _taper_step(self, taper: Tensor, feats: HandFeatures, x: Tensor, radii: Tensor | None,
+                    shape: tuple[int, ...]) -> Tensor:
+        """The fingers' taper (B,) after one more reading (``adapt_finger_taper``): states
+        ``x`` (B, n) drawn with the model's capsules, their radii times ``radii`` ((B,) or
+        (B, S), None: the file's), on masks of ``shape`` (B, H, W), and read by the same
+        extractor as the image's ``feats``; ``taper_gain`` of the difference is added. A
+        sequence where either shows no finger keeps its taper."""
+        cfg = self.config
+        pr = project_primitives(self.model, x)
+        if radii is not None:
+            pr = dataclasses.replace(pr, radius=pr.radius * (
+                radii[:, None] if radii.dim() == 1 else radii).to(pr.radius))
+        own = extract_features(hard_silhouettes(pr.to_grid(), shape[-2], shape[-1]),
+                               cfg.features)
+
+        def reading(f: HandFeatures) -> Tensor:  # (B,) the fingers' median, NaN: none seen
+            return torch.where(f.valid, f.taper, math.nan).nanmedian(1).values.to(taper)
+
+        d = (reading(feats) - reading(own)).nan_to_num(0.0)
+        return (taper + cfg.taper_gain * d).clamp(-cfg.taper_limit, cfg.taper_limit)
 
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,
@@ -967,10 +1021,12 @@ class SilhouetteTracker:
         g = torch.Generator().manual_seed(cfg.seed)
         secs = {"features": 0.0, "coarse": 0.0, "filter": 0.0}
         out = {k: [] for k in ("mean", "std", "live", "sp", "rej", "cand", "energy", "rows",
-                               "fingers", "cov", "own", "fscale", "wratio", "cenergy")}
+                               "fingers", "cov", "own", "fscale", "wratio", "cenergy",
+                               "taper")}
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
         thin = torch.zeros(B, dtype=torch.bool)  # sequences adapting (adapt_thin_fingers_below)
+        taper = torch.zeros(B, dtype=dtype) if cfg.adapt_finger_taper else None  # (B,)
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
@@ -987,7 +1043,9 @@ class SilhouetteTracker:
                 pending = workers.submit(nxt)
             mask_t = cut_forearm(now, feats) if cfg.cut_forearm else now
             t1 = time.perf_counter()
-            target = self.matcher.target(mask_t, dtype).with_finger_scale(fscale)
+            link = None if taper is None else self.model.finger_taper(taper)  # (B, S)
+            target = self.matcher.target(mask_t, dtype).with_finger_scale(
+                fscale if link is None else link * (1 if fscale is None else fscale[:, None]))
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
                 hs = self._with_bias_gain(self._initial_set(res))
@@ -1043,7 +1101,7 @@ class SilhouetteTracker:
                 margin = int(math.ceil(cfg.contour_saturation)) + 3
                 sd = SignedDistance(mask_t, dtype, margin=margin, workspace=self._sd_workspace)
                 self._sd_workspace = sd.workspace  # kept: its memory is touched already
-                hs = self._contour_update(hs, sd, start, secs, fscale)
+                hs = self._contour_update(hs, sd, start, secs, fscale, link)
             ratios = ratios[-(_WIDTH_WINDOW - 1):] + [sobs.width_ratio]
             widths = torch.cat(ratios, 1)  # (B, F · frames) NaN where a finger was not whole
             measured = torch.nanmedian(widths, dim=1).values  # (B,) NaN until one is
@@ -1053,6 +1111,10 @@ class SilhouetteTracker:
                 thin |= torch.isfinite(measured) & (measured < cfg.adapt_thin_fingers_below)
                 if bool(thin.any()):
                     fscale = torch.where(thin, scale_of_median(measured), 1.0)
+            if taper is not None and (t + 1) % cfg.taper_every == 0:
+                best = hs.mean[torch.arange(B), hs.best]
+                taper = self._taper_step(taper, feats, best, target.finger_scale,
+                                         mask_t.shape)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
@@ -1063,6 +1125,7 @@ class SilhouetteTracker:
             out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             out["fscale"].append(torch.ones(B, dtype=dtype) if fscale is None else fscale)
             out["wratio"].append(measured.to(dtype))
+            out["taper"].append(torch.zeros(B, dtype=dtype) if taper is None else taper)
             if hs.bias_gain is not None and self._follows_repeating_errors:
                 # the estimate as before; its covariance with the repeating errors' part
                 M_b = hs.bias_gain[ar, bi]
@@ -1094,5 +1157,6 @@ class SilhouetteTracker:
         return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
                                st("cov") if keep_cov else None, st("own"), st("fscale"),
-                               st("wratio"), candidate_energy=st("cenergy"))
+                               st("wratio"), candidate_energy=st("cenergy"),
+                               finger_taper=st("taper"))
 

@@ -22,6 +22,7 @@ H, W = 240, 320
 def _not_seen(feat: HandFeatures, n: int) -> None:
     assert not feat.valid[n].any() and (feat.confidence[n] == 0).all()
     assert torch.isnan(feat.tip[n]).all() and torch.isnan(feat.axis[n]).all()
+    assert torch.isnan(feat.taper[n]).all()
     assert torch.isnan(feat.centreline[n]).all() and not feat.centreline_valid[n].any()
     assert not feat.palm_valid[n] and torch.isnan(feat.palm_center[n]).all()
     assert not feat.palm_lines_valid[n].any() and torch.isnan(feat.palm_lines[n]).all()
@@ -60,7 +61,8 @@ def test_result_shapes_and_ranges():
     feat = extract_features(np.stack([draw(h) for h in hands]), cfg)
     N, P, L = 2, 6, 16
     expect = {"valid": (N, P), "confidence": (N, P), "tip": (N, P, 2), "base": (N, P, 2),
-              "length": (N, P), "width": (N, P), "axis": (N, P, 2), "axis_rms": (N, P),
+              "length": (N, P), "width": (N, P), "taper": (N, P), "axis": (N, P, 2),
+              "axis_rms": (N, P),
               "centreline": (N, P, L, 2), "centreline_valid": (N, P, L), "palm_valid": (N,),
               "palm_center": (N, 2), "palm_radius": (N,), "palm_confidence": (N,),
               "direction": (N, 2), "palm_lines": (N, 2, 2), "palm_lines_valid": (N, 2),

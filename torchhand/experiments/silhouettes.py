@@ -210,6 +210,9 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
             **({} if (fs := getattr(track, "finger_scale", None)) is None else {
                 # the fingers' thickness over the model's (adapt_finger_thickness; else 1)
                 "finger_scale_last_frame_median": float(fs[:, -1].median())}),
+            **({} if (tp := getattr(track, "finger_taper", None)) is None else {
+                # how much the fingers narrow base -> tip, as read (adapt_finger_taper; else 0)
+                "finger_taper_last_frame_median": float(tp[:, -1].median())}),
             "finite": bool(torch.isfinite(track.mean).all())}
 
 

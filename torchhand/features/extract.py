@@ -244,6 +244,7 @@ def _assemble(per_image: list[tuple], shape: tuple[int, int, int],
     base = np.full((N, P, 2), nan)
     length = np.full((N, P), nan)
     width = np.full((N, P), nan)
+    taper = np.full((N, P), nan)
     conf = np.zeros((N, P))
     valid = np.zeros((N, P), bool)
     line = np.full((N, P, L, 2), nan)
@@ -267,6 +268,7 @@ def _assemble(per_image: list[tuple], shape: tuple[int, int, int],
         for k, p in enumerate(f["fingers"]):
             tip[n, k], base[n, k], line[n, k] = p.tip, p.base, p.centreline
             length[n, k], width[n, k], conf[n, k] = p.length, p.width, p.confidence
+            taper[n, k] = p.taper
             valid[n, k] = True
         center[n], radius[n], palm_conf[n] = f["center"], f["radius"], f["palm_conf"]
         direction[n] = f["u"]
@@ -286,7 +288,8 @@ def _assemble(per_image: list[tuple], shape: tuple[int, int, int],
     lines_valid = palm_lines_conf > 0
     return HandFeatures(
         valid=torch.as_tensor(valid), confidence=T(conf), tip=T(tip), base=T(base),
-        length=T(length), width=T(width), axis=torch.stack([alpha, rho], -1), axis_rms=rms,
+        length=T(length), width=T(width), taper=T(taper),
+        axis=torch.stack([alpha, rho], -1), axis_rms=rms,
         centreline=cl, centreline_valid=cl_valid,
         palm_valid=torch.as_tensor(palm_conf > 0), palm_center=T(center), palm_radius=T(radius),
         palm_confidence=T(palm_conf), direction=T(direction),

@@ -27,6 +27,7 @@ class Protrusion:
     base: np.ndarray
     length: float
     width: float
+    taper: float  # the straight part's width change base -> tip over its length, / width
     centreline: np.ndarray
     confidence: float
     truncated: bool  # part of it lies on the image border: its tip is not seen
@@ -113,8 +114,8 @@ def _cap_extreme(rel: np.ndarray, d: np.ndarray, w: float) -> np.ndarray:
 
 def _finger(q: np.ndarray, t: int, palm: PalmRegion, L: int
             ) -> tuple[np.ndarray, ...] | None:
-    """Centreline, tip, base, length, width of the outline piece q (n, 2) whose tip is near
-    index t, or None when its sides do not pair up."""
+    """Centreline, tip, base, length, width, taper and basal direction of the outline piece
+    q (n, 2) whose tip is near index t, or None when its sides do not pair up."""
     A, B = q[: t + 1], q[t:][::-1]  # both sides, base → tip
     if len(A) < 3 or len(B) < 3:
         return None
@@ -158,7 +159,20 @@ def _finger(q: np.ndarray, t: int, palm: PalmRegion, L: int
     core = np.abs(wid - w_med) <= 0.3 * w_med
     # no cross-section near the median (w_med NaN, or a very uneven protrusion): not seen
     width = float(wid[core].mean()) if core.any() else float("nan")
-    return line, tip, base, length, width, basal
+    return line, tip, base, length, width, _taper(arc, wid[order], core[order], length), basal
+
+
+def _taper(arc: np.ndarray, wid: np.ndarray, core: np.ndarray, length: float) -> float:
+    """How much a protrusion narrows from base to tip: the least-squares slope of its
+    straight part's widths ``wid`` along the centreline (``arc`` px), times ``-length`` over
+    their mean (0: parallel sides; 0.4: 20 % wider than the mean at the base, 20 % narrower
+    at the tip). Relative to its own length, so a finger seen foreshortened reads alike. NaN
+    where fewer than 5 cross-sections span less than a width."""
+    a, w = arc[core], wid[core]
+    if len(a) < 5 or np.ptp(a) < w.mean():
+        return float("nan")
+    a = a - a.mean()
+    return float(-(a @ (w - w.mean())) / (a @ a) * length / w.mean())
 
 
 def find_protrusions(contour: np.ndarray, points: np.ndarray, palm: PalmRegion,
@@ -185,10 +199,10 @@ def find_protrusions(contour: np.ndarray, points: np.ndarray, palm: PalmRegion,
             got = _finger(points[idx], p - cuts[k], palm, L)
             if got is None:
                 continue
-            line, tip, base, length, width, root = got
+            line, tip, base, length, width, taper, root = got
             conf = (ramp(length / width, 1.2, 2.2)
                     * ramp(width / r, 0.12, 0.25) * (1.0 - ramp(width / r, 0.85, 1.2))
                     * ramp(length / r, 0.3, 0.6))
-            out.append(Protrusion(tip, base, length, width, line, conf,
+            out.append(Protrusion(tip, base, length, width, taper, line, conf,
                                   bool(border[idx].any()), idx, root))
     return out

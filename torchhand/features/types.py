@@ -80,6 +80,9 @@ class HandFeatures:
         base: (N, P, 2) where the protrusion's centreline enters the palm.
         length: (N, P) centreline length base → tip, px.
         width: (N, P) mean width across the protrusion's straight part, px.
+        taper: (N, P) how much the straight part narrows toward the tip: its widths' slope
+            along the centreline times ``-length / width`` (0: parallel sides; NaN: too
+            short to tell).
         axis: (N, P, 2) (α, ρ) of the TLS line through the centreline, directed base → tip.
         axis_rms: (N, P) RMS distance of the centreline from that line (large = bent).
         centreline: (N, P, L, 2) midpoints of cross-sections, evenly spaced base → tip
@@ -104,6 +107,7 @@ class HandFeatures:
     base: Tensor
     length: Tensor
     width: Tensor
+    taper: Tensor
     axis: Tensor
     axis_rms: Tensor
     centreline: Tensor

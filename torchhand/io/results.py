@@ -20,6 +20,9 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
     finger_width_ratio (T,)     silhouette fits: the fingers' widths in the image over the
                                 model's at the tracked scale, median of the last 64 frames
                                 (NaN until a finger is seen whole); far from 1, the size is off
+    finger_taper (T,)           silhouette fits: how much the model's fingers narrow from base
+                                to tip (relative to their mean width), read up to each frame
+                                (0: the model file's; adapt_finger_taper)
     resampled (), coarse_grid_scale ()
                                 silhouette fits: the factor the masks were resampled by (large
                                 hands; estimates are in the input's pixels), the coarse grid's

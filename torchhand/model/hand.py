@@ -159,6 +159,26 @@ class HandModel:
         return LinkTable(t(start), t(end), t(thick, dtype=torch.float64), t(finger), t(joint),
                          t(last, dtype=torch.bool), tuple(names))
 
+    @cached_property
+    def taper_profile(self) -> Tensor:
+        """(S,) float64: ``0.5 -`` each link's middle as a fraction of its finger's length
+        (the model file's lengths), from the base. A finger tapered by ``τ`` has link radii
+        ``1 + τ · taper_profile`` times the file's (:meth:`finger_taper`)."""
+        lengths = torch.tensor([j.link.length for f in self.spec.fingers for j in f.joints
+                                if j.link], dtype=torch.float64)
+        finger = self.links.finger
+        total = torch.zeros(int(finger.max()) + 1, dtype=torch.float64).index_add_(
+            0, finger, lengths)
+        ends = lengths.cumsum(0)
+        before = ends - lengths - (ends - lengths)[torch.searchsorted(finger, finger)]
+        return 0.5 - (before + 0.5 * lengths) / total[finger]
+
+    def finger_taper(self, taper: Tensor) -> Tensor:
+        """Link radius factors (B, S) of fingers that narrow by ``taper`` (B,) from base to
+        tip, relative to their mean (0: the model file's radii; 0.4: the base 20 % wider and
+        the tip 20 % narrower, linear along the finger)."""
+        return 1 + taper[:, None] * self.taper_profile.to(taper)
+
     def palm_zonotope(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """The palm box ``[-rw/2, rw/2] × [0, rh] × [-rd/2, rd/2]`` in the image, as the 2-D
         zonotope ``c + Σ λ_i g_i`` (λ_i ∈ [-½, ½]): ``(centre (B, 2), gen (B, G, 2))`` for

@@ -78,9 +78,12 @@ class OutlineSamples:
 
     # ------------------------------------------------------------------------------------
     def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None,
-                            thickness: bool = False) -> tuple[Tensor, ...]:
+                            thickness: bool = False, link_factor: Tensor | None = None
+                            ) -> tuple[Tensor, ...]:
         """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n);
-        ``finger_scale`` (B,): each hand's finger radii as a multiple of the model's (None: 1).
+        ``finger_scale`` (B,): each hand's finger radii as a multiple of the model's (None: 1);
+        ``link_factor`` (B, S): each link's radius besides, as a multiple of the model file's
+        (a tapered finger, :meth:`~torchhand.model.hand.HandModel.finger_taper`; None: 1).
         With ``thickness``, also ``dp_df`` (B, K, 2): the samples' derivative with respect to
         the fingers' thickness as a multiple of the model file's (zero on the palm).
         """
@@ -106,6 +109,9 @@ class OutlineSamples:
         dnh = torch.stack([-ddh[..., 1, :], ddh[..., 0, :]], -2)
         # radius: thickness/2 times the image scale (|q|², or fixed for orthographic)
         ht = self.half_thick.to(dt).to(dev).expand(B, -1)  # (B, S)
+        if link_factor is not None:
+            ht = ht * link_factor.to(dt).to(dev)
+        ht_file = ht  # the file's radii (tapered): what dp_df scales
         if finger_scale is not None:
             ht = ht * finger_scale.to(dt).to(dev)[:, None]
         s_img = cam.image_scale(q)[:, None]
@@ -152,7 +158,7 @@ class OutlineSamples:
         vis = self._visible(p, a, b, r, x)
         if not thickness:
             return p, J, vis
-        r0 = self.half_thick.to(dt).to(dev)[None] * s_img  # ∂r/∂f: the file's radius, (B, S)
+        r0 = ht_file * s_img  # ∂r/∂f: the file's radius, (B, S)
         df = torch.cat([(sg[:, None] * r0[:, c, None]) * nh[:, c], r0[:, cc, None] * dirc,
                         torch.zeros_like(p_box)], 1)  # (B, K, 2)
         return p, J, vis, df

@@ -63,8 +63,9 @@ class Target:
         count: (B, n_t) target pixels per tile; total: (B,) per mask.
         truncation: τ, grid px.
         finger_scale: (B,) the finger capsules' radius for this mask's hand, as a multiple of
-            the model's, or None for 1 (a hand with thinner or thicker fingers than the model
-            file's; :meth:`with_finger_scale`).
+            the model's, or (B, S) one per link (a tapered finger:
+            :meth:`~torchhand.model.hand.HandModel.finger_taper`), or None for 1 (a hand with
+            thinner or thicker fingers than the model file's; :meth:`with_finger_scale`).
     """
 
     mask: Tensor
@@ -78,10 +79,12 @@ class Target:
     finger_scale: Tensor | None = None
 
     def with_finger_scale(self, scale: Tensor | None) -> "Target":
-        """The same target, its hands' finger radii ``scale`` (B,) times the model's."""
+        """The same target, its hands' finger radii ``scale`` (B,) or per link (B, S) times
+        the model's."""
         if scale is not None:
-            check_shape(scale, "B", name="finger_scale", dims={"B": self.B},
-                        hint="one radius factor per mask")
+            check_shape(scale, "B" if scale.dim() == 1 else "B S", name="finger_scale",
+                        dims={"B": self.B}, hint="one radius factor per mask, or per mask and "
+                        "finger link")
             scale = scale.to(self.t)
         return replace(self, finger_scale=scale)
 
@@ -185,7 +188,11 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
     grid, tau = target.grid, target.truncation
     seq = torch.arange(B, device=pr.a.device).repeat_interleave(N)  # (B N,) sequence of a hand
     if target.finger_scale is not None:  # each hand's fingers as thick as its mask's hand
-        pr = replace(pr, radius=pr.radius * target.finger_scale.to(pr.radius)[seq, None])
+        fs = target.finger_scale.to(pr.radius)
+        if fs.dim() == 2 and fs.shape[1] != pr.S:
+            raise ValueError(f"target.finger_scale: expected one factor per link, (B, {pr.S}), "
+                             f"got {tuple(fs.shape)}")
+        pr = replace(pr, radius=pr.radius * (fs[seq, None] if fs.dim() == 1 else fs[seq]))
     cutoff = max(tau, CUT / k)
     sums = []
 

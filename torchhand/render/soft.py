@@ -269,6 +269,17 @@ def dense_sdf(pr: Primitives, height: int, width: int) -> Tensor:
     return torch.minimum(caps, palm).reshape(-1, height, width)
 
 
+def hard_silhouettes(pr: Primitives, height: int, width: int) -> Tensor:
+    """The primitives' hard masks (M, H, W) bool: pixel centres where the union's signed
+    distance is negative (the soft mask's limit). ``pr`` in grid pixels."""
+    grid = grid_for(height, width, pr.a.dtype, pr.a.device)
+    with torch.no_grad():
+        hand, tile, sdf = tiled_sdf(pr, grid, 1.0)
+        tiles = pr.a.new_zeros(pr.M * grid.n_tiles, TILE * TILE)
+        tiles[hand * grid.n_tiles + tile] = (sdf < 0).to(tiles)
+        return grid.from_tiles(tiles.view(pr.M, grid.n_tiles, -1)) > 0.5
+
+
 def auto_chunk(model: HandModel, grid: Grid) -> int:
     """Hands per chunk: temporaries of ~1 MiB (float32) and cache-resident per-tile work.
 

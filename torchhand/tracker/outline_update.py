@@ -115,8 +115,8 @@ def outline_cost(d: Tensor, visible: Tensor, inside: Tensor, std: float,
 def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: float,
                    saturation: float, iterations: int, backtracks: int, retract,
                    start: Tensor | None = None, start_belief: Tensor | None = None,
-                   cov_factor: float = 1.0, finger_scale: Tensor | None = None
-                   ) -> OutlineUpdate:
+                   cov_factor: float = 1.0, finger_scale: Tensor | None = None,
+                   link_factor: Tensor | None = None) -> OutlineUpdate:
     """Iterated, cost-checked outline update of B × H beliefs.
 
     Args:
@@ -133,6 +133,8 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
         cov_factor: the samples' variance the posterior covariance assumes, as a multiple of
             the gain's (Joseph form; 1: the same).
         finger_scale: (B,) each mask's hand's finger radii as a multiple of the model's, or
+            None for 1.
+        link_factor: (B, S) each mask's hand's link radii besides (a tapered finger), or
             None for 1.
 
     Returns:
@@ -158,7 +160,7 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
             prior_cov = torch.cat([prior_cov, prior_cov[ar, sb][:, None]], 1)
             x0 = torch.cat([x0, start[:, None]], 1)
     up, lin = _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations,
-                       backtracks, retract, cov_factor, finger_scale)
+                       backtracks, retract, cov_factor, finger_scale, link_factor)
     if start is None or backtracks == 0:
         return up
     # per mask, the start's chain (row H) replaces its belief's (row sb) where it ends lower
@@ -177,7 +179,8 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
 
 
 def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations, backtracks,
-             retract, cov_factor, finger_scale) -> tuple[OutlineUpdate, _Linearisation]:
+             retract, cov_factor, finger_scale, link_factor=None
+             ) -> tuple[OutlineUpdate, _Linearisation]:
     """The iterations of :func:`outline_update` from ``x0`` (B, H, n); also, where checked, the
     outline at the means they end at (its Jacobian: at the last linearisation)."""
     B, H, n = prior_mean.shape
@@ -190,13 +193,16 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
     pd = bad == 0  # (a row whose prior has no factor keeps it)
     L = torch.where(pd[:, None, None], L, torch.eye(n, dtype=m.dtype, device=dev))
     checked = pd if backtracks > 0 else torch.zeros_like(pd)  # the rows whose steps are checked
-    fs = None if finger_scale is None else finger_scale.to(m).repeat_interleave(H)  # (BH,)
+    fs = None if finger_scale is None else finger_scale.to(m).repeat_interleave(H, 0)  # (BH,)
+    lf = None if link_factor is None else link_factor.to(m).repeat_interleave(H, 0)  # (BH, S)
 
     def linearise(x: Tensor, idx: Tensor | None) -> _Linearisation:
         """The outline at states ``x`` (R, n) of rows ``idx`` (R,) (None: all BH, in order)."""
         fs_x = fs if fs is None or idx is None else fs[idx]  # (R,) those rows' scales
+        lf_x = lf if lf is None or idx is None else lf[idx]
         # (R, K, 2), (R, K, 2, n), (R, K), (R, K, 2)
-        p, J, vis, dp_df = outline.points_and_jacobian(x, fs_x, thickness=True)
+        p, J, vis, dp_df = outline.points_and_jacobian(x, fs_x, thickness=True,
+                                                       link_factor=lf_x)
         if idx is not None:  # the maps are per mask: place the rows among all B·H
             p_all = p.new_zeros(BH, K, 2)
             p_all[idx] = p
