@@ -13,8 +13,8 @@ pipeline, the palm's corner cut estimated), ``track_fps_box_palm_B1``,
 ``track_fps_box_palm_B256`` (the model file's box palm, ``palm_corner`` None: what the cut
 costs), ``track_fps_no_taper_B1``, ``track_fps_no_taper_B256`` (``adapt_finger_taper``
 off: what reading the fingers' taper costs), ``track_fps_compiled_B1``,
-``track_fps_compiled_B256`` (the same with ``CoarseConfig.compiled``, compiled before the timed calls; its backward too, for the
-refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
+``track_fps_compiled_B256`` (the same with ``CoarseConfig.compiled``, compiled before the
+timed calls; its backward too, for the refinement's gradient steps), ``track_fps_no_turns_B1``, ``track_fps_no_turns_B256`` (the
 default with ``track_palm_turns = 0``: what the turns cost), ``track_fps_no_refine_B1``,
 ``track_fps_no_refine_B256`` (no turns and ``track_refine_steps = 0``: what the refinement
 costs), ``track_fps_kept8_B1``, ``track_fps_kept8_B256`` (8 candidates kept by the search and
