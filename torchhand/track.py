@@ -317,7 +317,7 @@ class PipelineConfig:
     its protrusions' taper (:attr:`~torchhand.features.HandFeatures.taper`, median over the
     fingers) is compared with the image's; ``taper_gain`` of the difference is added to the
     sequence's taper (:meth:`~torchhand.model.hand.HandModel.finger_taper`, within
-    ±``taper_limit``), which scales the link radii of the coarse energy and the outline
+    ``taper_range``), which scales the link radii of the coarse energy and the outline
     samples from the next frame on. Both readings go through the same extractor, so its own
     bias cancels: the model's taper is moved until its silhouette reads as the image's."""
     taper_every: int = 4
@@ -328,8 +328,11 @@ class PipelineConfig:
     edges), so several are averaged; the running mean of every frame's reading instead
     (its k-th reading's share ``1 / k``, at least 0.05) did worse, 50 seeds per user:
     recall +0.003 / -0.005 on the model's own / the tapered hand's masks."""
-    taper_limit: float = 0.8
-    """the taper's bound either way (relative width change from base to tip)."""
+    taper_range: tuple[float, float] = (0.0, 0.8)
+    """the taper's bounds (relative width change from base to tip). Not below 0 by default: a
+    hand's fingers do not widen toward their tips, and the ellipsoid hand's (spheroid links,
+    pinched at the joints, pointed tips) read as if they did, its taper running to -0.57
+    (median; bounds ±0.8) and its recall down 0.020 ± 0.013 (25 seeds per user)."""
     working_size_px: float = 70.0
     """the hand size (px, the square root of the silhouette's area,
     :func:`torchhand.resample.hand_size`) the pixel settings are tuned for: the silhouette
@@ -400,12 +403,16 @@ class PipelineConfig:
             a = getattr(self, name)
             if isinstance(a, bool) or not isinstance(a, int) or a < 1:
                 raise ValueError(f"PipelineConfig.{name}: expected an int >= 1, got {a!r}")
-        for name, lo, want in (("taper_gain", 0.0, "(0, 1]"), ("taper_limit", -1.0, "[0, 1]")):
-            v = getattr(self, name)  # the gain above 0, the limit at 0 or above
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= 1 \
-                    or (lo < 0 and v < 0):
-                raise ValueError(f"PipelineConfig.{name}: expected a number in {want}, got "
-                                 f"{v!r}")
+        v = self.taper_gain
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 1:
+            raise ValueError(f"PipelineConfig.taper_gain: expected a number in (0, 1], got "
+                             f"{v!r}")
+        r = self.taper_range
+        if not (isinstance(r, (tuple, list)) and len(r) == 2
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+                and -1 < r[0] <= r[1] < 1):
+            raise ValueError(f"PipelineConfig.taper_range: expected (low, high) with "
+                             f"-1 < low <= high < 1, got {r!r}")
         if not isinstance(self.adapt_finger_taper, bool):
             raise ValueError(f"PipelineConfig.adapt_finger_taper: expected true or false, got "
                              f"{self.adapt_finger_taper!r}")
@@ -884,7 +891,7 @@ class SilhouetteTracker:
             return torch.where(f.valid, f.taper, math.nan).nanmedian(1).values.to(taper)
 
         d = (reading(feats) - reading(own)).nan_to_num(0.0)
-        return (taper + cfg.taper_gain * d).clamp(-cfg.taper_limit, cfg.taper_limit)
+        return (taper + cfg.taper_gain * d).clamp(*cfg.taper_range)
 
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,

@@ -223,9 +223,9 @@ def _median_taper(f) -> torch.Tensor:
 def test_a_taper_reading_compares_the_image_with_the_models_own_drawing(tapered_scene):
     """One reading at the true state: the taper moves by ``taper_gain`` of the image's
     reading less the model's own drawing's (median over the fingers of each); a sequence
-    with no finger seen keeps its taper; the limit bounds it."""
+    with no finger seen keeps its taper; its range bounds it."""
     base, x, masks = tapered_scene
-    tr = SilhouetteTracker(base, PipelineConfig(taper_gain=0.25))
+    tr = SilhouetteTracker(base, PipelineConfig(taper_gain=0.25, taper_range=(-0.9, 0.9)))
     pad = tr.model.n - base.n  # the tracker's model also estimates the palm's corner cut
     start = torch.tensor([0.1, 0.1])
     seen = 0
@@ -242,9 +242,12 @@ def test_a_taper_reading_compares_the_image_with_the_models_own_drawing(tapered_
     assert seen >= 8
     none = extract_features(torch.zeros(2, 240, 320, dtype=torch.bool))
     assert torch.equal(tr._taper_step(start, none, xs, None, (2, 240, 320)), start)
-    capped = SilhouetteTracker(base, PipelineConfig(taper_limit=0.12))
+    capped = SilhouetteTracker(base, PipelineConfig(taper_range=(-0.12, 0.12)))
     got = capped._taper_step(torch.tensor([0.5, -0.5]), none, xs, None, (2, 240, 320))
     assert torch.equal(got, torch.tensor([0.12, -0.12]))
+    default = SilhouetteTracker(base, PipelineConfig())  # fingers never widen toward the tips
+    got = default._taper_step(torch.tensor([0.5, -0.5]), none, xs, None, (2, 240, 320))
+    assert torch.equal(got, torch.tensor([0.5, 0.0]))
 
 
 def test_over_many_frames_the_tapered_hand_reads_narrower_than_the_models_own_drawing():
@@ -271,13 +274,13 @@ def test_over_many_frames_the_tapered_hand_reads_narrower_than_the_models_own_dr
 
 def test_the_tracker_reads_each_sequences_taper(tapered_scene):
     """From the rough model, every ``taper_every`` frames: the taper changes on the reading
-    frames only, within its limit, and is used from the next frame on; switched off, it stays
+    frames only, within its range, and is used from the next frame on; switched off, it stays
     0 and the tracks differ. (Which way one short clip's taper goes is noise: a frame's
     reading has a std of ~0.4; the many-frame test above pins the direction.)"""
     base, _, masks = tapered_scene
     small = PipelineConfig(init_block_draws=8, init_starts=2, track_block_draws=6,
                            track_refine_steps=4, track_palm_turns=4, kept_candidates=6,
-                           taper_every=2, taper_limit=0.5,
+                           taper_every=2, taper_range=(-0.5, 0.5),
                            coarse=replace(PipelineConfig().coarse, candidates=24,
                                           init_candidates=192, keep=4, refine_steps=1))
     out = SilhouetteTracker(base, small).track(masks)
@@ -291,6 +294,7 @@ def test_the_tracker_reads_each_sequences_taper(tapered_scene):
     assert (off.finger_taper == 0).all()
     assert not torch.allclose(off.mean, out.mean)
     for field, bad in (("taper_every", 0), ("taper_gain", 0.0), ("taper_gain", 1.5),
-                       ("taper_limit", -0.1), ("adapt_finger_taper", 1)):
+                       ("taper_range", (0.2, 0.1)), ("taper_range", (0.0, 1.0)),
+                       ("taper_range", 0.5), ("adapt_finger_taper", 1)):
         with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
             PipelineConfig(**{field: bad})
