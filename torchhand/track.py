@@ -1118,14 +1118,15 @@ class SilhouetteTracker:
                 thin |= torch.isfinite(measured) & (measured < cfg.adapt_thin_fingers_below)
                 if bool(thin.any()):
                     fscale = torch.where(thin, scale_of_median(measured), 1.0)
-            if taper is not None and (t + 1) % cfg.taper_every == 0:
-                best = hs.mean[torch.arange(B), hs.best]
-                taper = self._taper_step(taper, feats, best, target.finger_scale,
-                                         mask_t.shape)
             t3 = time.perf_counter()
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
             secs["filter"] += t3 - t2
+            if taper is not None and (t + 1) % cfg.taper_every == 0:  # timed as features
+                best = hs.mean[torch.arange(B), hs.best]
+                taper = self._taper_step(taper, feats, best, target.finger_scale,
+                                         mask_t.shape)
+                secs["features"] += time.perf_counter() - t3
             bi = hs.best
             ar = torch.arange(B)
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])

@@ -167,7 +167,7 @@ def _taper(arc: np.ndarray, wid: np.ndarray, core: np.ndarray, length: float) ->
     straight part's widths ``wid`` along the centreline (``arc`` px), times ``-length`` over
     their mean (0: parallel sides; 0.4: 20 % wider than the mean at the base, 20 % narrower
     at the tip). Relative to its own length, so a finger seen foreshortened reads alike. NaN
-    where fewer than 5 cross-sections span less than a width."""
+    with fewer than 5 cross-sections, or where they span less than a width."""
     a, w = arc[core], wid[core]
     if len(a) < 5 or np.ptp(a) < w.mean():
         return float("nan")
