@@ -887,8 +887,7 @@ class SilhouetteTracker:
         cfg = self.config
         pr = project_primitives(self.model, x)
         if radii is not None:
-            pr = dataclasses.replace(pr, radius=pr.radius * (
-                radii[:, None] if radii.dim() == 1 else radii).to(pr.radius))
+            pr = pr.with_radius_scale(radii)
         own = extract_features(hard_silhouettes(pr.to_grid(), shape[-2], shape[-1]),
                                cfg.features)
 

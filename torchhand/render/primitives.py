@@ -67,6 +67,14 @@ class Primitives:
         return Primitives(a * scale + shift, b * scale + shift, self.radius * scale,
                           c * scale + shift, self.gen * scale, self.finger)
 
+    def with_radius_scale(self, scale: Tensor) -> Primitives:
+        """The same primitives, the capsule radii times ``scale``: (M,) one factor per hand,
+        or (M, S) one per capsule (a tapered finger)."""
+        scale = scale.to(self.radius)
+        return Primitives(self.a, self.b, self.radius * (scale[:, None] if scale.dim() == 1
+                                                         else scale),
+                          self.centre, self.gen, self.finger)
+
     def select(self, rows: slice) -> Primitives:
         """Hands ``rows`` (a slice over M)."""
         return Primitives(self.a[rows], self.b[rows], self.radius[rows], self.centre[rows],

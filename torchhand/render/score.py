@@ -192,7 +192,7 @@ def energy_of_primitives(pr: Primitives, B: int, target: Target, *, sharpness: f
         if fs.dim() == 2 and fs.shape[1] != pr.S:
             raise ValueError(f"target.finger_scale: expected one factor per link, (B, {pr.S}), "
                              f"got {tuple(fs.shape)}")
-        pr = replace(pr, radius=pr.radius * (fs[seq, None] if fs.dim() == 1 else fs[seq]))
+        pr = pr.with_radius_scale(fs[seq])
     cutoff = max(tau, CUT / k)
     sums = []
 
