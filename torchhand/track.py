@@ -321,7 +321,8 @@ class PipelineConfig:
     samples from the next frame on. Both readings go through the same extractor, so its own
     bias cancels: the model's taper is moved until its silhouette reads as the image's.
     Silhouette experiment, 50 seeds per user, against off: candidate recall 0.963 / 0.938 ->
-    0.977 / 0.952 on the model's own masks (per sequence +0.014 ± 0.006), 0.889 / 0.899 ->
+    0.977 / 0.952 on the model's own masks (per sequence +0.014 ± 0.006; on another 100 per
+    user, against the run before, 0.965 / 0.963 -> 0.959 / 0.956: level), 0.889 / 0.899 ->
     0.921 / 0.897 on the tapered hand (+0.015 ± 0.007; joint RMSE 6.17 / 5.81 -> 5.47 /
     5.63°, r13 2.25 / 1.44 -> 1.28 / 1.09 px; its taper ends at 0.36, drawn 0.4), level on
     the ellipsoid hand (25 seeds, -0.004 ± 0.004); the true taper given instead: +0.026."""
