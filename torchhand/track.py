@@ -1055,9 +1055,11 @@ class SilhouetteTracker:
                 pending = workers.submit(nxt)
             mask_t = cut_forearm(now, feats) if cfg.cut_forearm else now
             t1 = time.perf_counter()
+            # the finger radii this frame's fit draws: the coarse energy takes them per link;
+            # the outline update takes the two factors apart (its dp_df is per unit of fscale)
             link = None if taper is None else self.model.finger_taper(taper)  # (B, S)
-            target = self.matcher.target(mask_t, dtype).with_finger_scale(
-                fscale if link is None else link * (1 if fscale is None else fscale[:, None]))
+            radii = fscale if link is None else link * (1 if fscale is None else fscale[:, None])
+            target = self.matcher.target(mask_t, dtype).with_finger_scale(radii)
             if hs is None:
                 res = self.initialise(feats, target, g, dtype)
                 hs = self._with_bias_gain(self._initial_set(res))
@@ -1127,13 +1129,11 @@ class SilhouetteTracker:
             secs["features"] += t1 - t0
             secs["coarse"] += t2 - t1
             secs["filter"] += t3 - t2
-            if taper is not None and (t + 1) % cfg.taper_every == 0:  # timed as features
-                best = hs.mean[torch.arange(B), hs.best]
-                taper = self._taper_step(taper, feats, best, target.finger_scale,
-                                         mask_t.shape)
-                secs["features"] += time.perf_counter() - t3
             bi = hs.best
             ar = torch.arange(B)
+            if taper is not None and (t + 1) % cfg.taper_every == 0:  # timed as features
+                taper = self._taper_step(taper, feats, hs.mean[ar, bi], radii, mask_t.shape)
+                secs["features"] += time.perf_counter() - t3
             m_b, c_b = self.filter.ekf.reported(hs.mean[ar, bi], hs.cov[ar, bi])
             out["own"].append(c_b.diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt())
             out["fscale"].append(torch.ones(B, dtype=dtype) if fscale is None else fscale)
