@@ -11,7 +11,7 @@ from torchhand.coarse.proposals import FingerProposals
 from torchhand.coarse.search import CoarseConfig, CoarseMatcher, block_search
 from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
 from torchhand.features import extract_features
-from torchhand.model import load_model
+from torchhand.model import Camera, load_model
 from torchhand.synth import render_masks, synthesize_motion
 
 F64 = torch.float64
@@ -109,3 +109,63 @@ def test_the_search_moves_a_misplaced_finger_onto_its_protrusion(model, scene):
                         torch.Generator().manual_seed(0), rounds=1, std=std.float(),
                         proposals=off)
     assert torch.equal(same.x, plain.x) and torch.equal(same.energy, plain.energy)
+
+
+@pytest.mark.parametrize("camera", [None, Camera("orthographic", 1.5),
+                                    Camera("perspective", focal_px=250.0,
+                                           principal_point=(159.5, 119.5))])
+def test_starts_of_one_shape_equal_each_start_alone(model, scene, camera):
+    """Starts of one hand (palm poses around one pose, its shape) take their keypoints from
+    the table once per sequence and each start's camera matrix: the picks equal each start's
+    own :meth:`propose` (float64; ties are measure-zero). A sequence whose starts' shapes
+    differ takes the general path, and the others' are as in a batch of their own; the
+    pinhole camera always takes the general path."""
+    m = model if camera is None else model.with_camera(camera)
+    x, masks = scene
+    feats = extract_features(masks)
+    fp = FingerProposals(m, configs=512)
+    L = m.layout
+    g = torch.Generator().manual_seed(2)
+    B, S = x.shape[0], 6
+    xs = x[:, None].expand(B, S, -1).clone()
+    xs[..., L.t] += 4 * torch.randn(B, S, 2, generator=g, dtype=F64)
+    xs[..., L.q] += 0.05 * torch.randn(B, S, 4, generator=g, dtype=F64)
+    xs[..., L.theta] += 0.2 * torch.randn(B, S, 8, generator=g, dtype=F64)
+    th, va = fp.propose(xs, feats)
+    assert bool(fp._one_linear_shape(xs).all()) == (camera is None or not camera.is_perspective)
+    for s in range(S):
+        t1, v1 = fp.propose(xs[:, s], feats)
+        assert torch.equal(th[:, s], t1) and torch.equal(va[:, s], v1)
+    mixed = xs.clone()
+    mixed[1, 3, fp.links[0, 0]] *= 1.1  # one start of sequence 1 another length
+    tm, vm = fp.propose(mixed, feats)
+    assert fp._one_linear_shape(mixed).tolist() == [not m.camera.is_perspective, False] + \
+        [not m.camera.is_perspective] * (B - 2)
+    for b in range(B):  # the slots another image fills are empty here
+        tb, vb = fp.propose(mixed[b:b + 1], _rows(feats, b))
+        Mb = tb.shape[3]
+        assert torch.equal(tm[b, :, :, :Mb], tb[0]) and torch.equal(vm[b, :, :, :Mb], vb[0])
+        assert not vm[b, :, :, Mb:].any()
+
+
+def _rows(feats, b):
+    """The features the proposals read, of image b alone."""
+    class One:
+        tip = feats.tip[b:b + 1]
+        axis = feats.axis[b:b + 1]
+        valid = feats.valid[b:b + 1]
+    return One
+
+
+def test_the_image_matrix_is_the_linear_cameras_projection():
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(5, 4, generator=g, dtype=F64)
+    t = torch.randn(5, 2, generator=g, dtype=F64)
+    p = 30 * torch.randn(5, 7, 3, generator=g, dtype=F64)
+    for cam in (Camera(), Camera("orthographic", 1.5)):
+        M = cam.image_matrix(q)
+        assert M.shape == (5, 2, 3)
+        torch.testing.assert_close(p @ M.mT + t[:, None], cam.project(t, q, p), rtol=0,
+                                   atol=1e-10)
+    with pytest.raises(ValueError, match="image_matrix"):
+        Camera("perspective", focal_px=250.0).image_matrix(q)

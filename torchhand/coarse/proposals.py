@@ -77,6 +77,17 @@ class FingerProposals:
             D.append(p[:, self.kp[:, s + 1]] - p[:, self.kp[:, s]])  # (C, F, 3)
         self.D = torch.stack(D, 2).transpose(0, 1).contiguous()  # (F, C, S, 3)
 
+    def _relative(self, r: Tensor, k: int) -> Tensor:
+        """Link lengths r (B, F, S) -> (B, F, C, k, 3): the last k keypoints (base, link ends)
+        of every table configuration, less the finger's base, in the palm frame."""
+        D = self.D.to(r)
+        S = D.shape[2]
+        # keypoint i is base + the first i link vectors: only the last k are formed
+        first = S + 1 - k  # links summed into the first kept keypoint
+        start = torch.einsum("fcsk,bfs->bfck", D[:, :, :first], r[..., :first])
+        steps = torch.einsum("fcsk,bfs->bfcsk", D[:, :, first:], r[..., first:]).cumsum(3)
+        return torch.cat([start[:, :, :, None], start[:, :, :, None] + steps], 3)
+
     def keypoints(self, x: Tensor, last: int | None = None) -> Tensor:
         """(B, n) states -> (B, F, C, S + 1, 2) image keypoints (base, link ends) of every
         finger in every table configuration, at x's palm pose and shape; ``last``: only the
@@ -84,16 +95,10 @@ class FingerProposals:
         model = self.model
         L = model.layout
         B = x.shape[0]
-        base = model.keypoints_3d(x)[:, self.kp[:, 0]]  # (B, F, 3)
-        r = x[:, self.links]  # (B, F, S)
-        D = self.D.to(x)
-        S = D.shape[2]
+        S = self.D.shape[2]
         k = S + 1 if last is None else min(last, S + 1)
-        # keypoint i is base + the first i link vectors: only the last k are formed
-        first = S + 1 - k  # links summed into the first kept keypoint
-        start = base[:, :, None] + torch.einsum("fcsk,bfs->bfck", D[:, :, :first], r[..., :first])
-        steps = torch.einsum("fcsk,bfs->bfcsk", D[:, :, first:], r[..., first:]).cumsum(3)
-        p = torch.cat([start[:, :, :, None], start[:, :, :, None] + steps], 3)  # (B, F, C, k, 3)
+        base = model.keypoints_3d(x)[:, self.kp[:, 0]]  # (B, F, 3)
+        p = base[:, :, None, None] + self._relative(x[:, self.links], k)  # (B, F, C, k, 3)
         F, C = p.shape[1:3]
         img = model.camera.project(x[:, L.t], x[:, L.q], p.reshape(B, -1, 3))
         return img.reshape(B, F, C, k, 2)
@@ -109,28 +114,87 @@ class FingerProposals:
             per_protrusion: configurations kept per (finger, protrusion).
 
         Returns:
-            ``(theta (B, F, M, J_f), valid (B, F, M))``: finger f's joint angles (the
-            ``self.cols[f]`` entries of the state), M = P' · per_protrusion for the first P'
-            protrusion slots (up to the last one that any image fills), the best first for
-            each protrusion; invalid where the protrusion slot is empty.
+            ``(theta (B, F, M, J_f), valid (B, F, M))`` (``(B, S, F, M, J_f)``, ``(B, S, F,
+            M)`` for starts): finger f's joint angles (the ``self.cols[f]`` entries of the
+            state), M = P' · per_protrusion for the first P' protrusion slots (up to the last
+            one that any image fills), the best first for each protrusion; invalid where the
+            protrusion slot is empty.
         """
         ftip, alpha, ok = feats.tip, feats.axis[..., 0], feats.valid
-        if x.dim() == 3:  # starts: flatten, each with its image's features
-            B0, S0, n = x.shape
-            th, va = self.propose(x.reshape(B0 * S0, n), _Repeat(feats, S0), per_protrusion)
-            return th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
         # slots no image of the batch fills propose nothing: leave them out (features pack
         # the seen protrusions first, so usually all but two or three of the eight go)
         used = ok.any(0).nonzero()
         P_used = int(used.max()) + 1 if used.numel() else 1
-        ftip, alpha, ok = ftip[:, :P_used], alpha[:, :P_used], ok[:, :P_used]
-        kp = self.keypoints(x, last=2)  # (B, F, C, 2, 2)
+        dt, dev = x.dtype, x.device
+        ftip = ftip[:, :P_used].to(dev, dt)  # (B, P, 2)
+        alpha = alpha[:, :P_used].to(dev, dt)  # (B, P)
+        ok = ok[:, :P_used].to(dev)
+        if x.dim() == 2:
+            return self._pick(self.keypoints(x, last=2), ftip, alpha, ok, per_protrusion)
+        # starts: where a sequence's all have its link lengths (turns of one hand, the first
+        # frame's starts) and the camera is linear, the table's keypoints are formed once
+        # per sequence; the others' flattened, each with its image's features. Each
+        # sequence's by its own starts alone, so its proposals do not depend on its batch.
+        B0, S0, n = x.shape
+        one = self._one_linear_shape(x)  # (B0,)
+        if bool(one.all()):
+            return self._propose_starts(x, ftip, alpha, ok, per_protrusion)
+        th, va = self._pick(self.keypoints(x.reshape(B0 * S0, n), last=2),
+                            ftip.repeat_interleave(S0, 0), alpha.repeat_interleave(S0, 0),
+                            ok.repeat_interleave(S0, 0), per_protrusion)
+        th, va = th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
+        if bool(one.any()):
+            th[one], va[one] = self._propose_starts(x[one], ftip[one], alpha[one], ok[one],
+                                                    per_protrusion)
+        return th, va
+
+    def _one_linear_shape(self, x: Tensor) -> Tensor:
+        """(B,) bool: whether each sequence's starts x (B, S, n) share its link lengths, and
+        the camera maps model offsets to the image linearly (not the pinhole)."""
+        if self.model.camera.is_perspective:
+            return torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+        r = x[:, :, self.links]
+        return (r == r[:, :1]).flatten(1).all(1)
+
+    def _propose_starts(self, x: Tensor, ftip: Tensor, alpha: Tensor, ok: Tensor, k: int
+                        ) -> tuple[Tensor, Tensor]:
+        """:meth:`propose` for starts x (B, S, n) of one shape per sequence under a linear
+        camera: the table's keypoints relative to the finger bases are formed once per
+        sequence and mapped to each start's image by its 2 × 3 camera matrix, a chunk of
+        sequences at a time (the (B, S, F, C) arrays of every start at once would be
+        hundreds of MB, slow to touch)."""
+        model = self.model
+        L = model.layout
+        B0, S0, n = x.shape
+        F, C = self.D.shape[:2]
+        P = ftip.shape[1]
+        rel = self._relative(x[:, 0, self.links], 2)  # (B0, F, C, 2, 3) pip, tip
+        flat = x.reshape(B0 * S0, n)
+        q = flat[:, L.q]
+        A = model.camera.image_matrix(q).view(B0, S0, 1, 2, 3)
+        base = model.keypoints_3d(flat)[:, self.kp[:, 0]]  # (B0 S0, F, 3)
+        off = model.camera.project(flat[:, L.t], q, base).view(B0, S0, F, 1, 2)
+        chunk = max(1, (1 << 21) // (S0 * F * max(P, 1) * C))
+        th, va = [], []
+        for b in range(0, B0, chunk):
+            e = min(B0, b + chunk)
+            # (b', S, F, C·2, 2): every start's pip and tip of every configuration
+            img = rel[b:e, None].reshape(e - b, 1, F, C * 2, 3) @ A[b:e].mT + off[b:e]
+            img = img.view((e - b) * S0, F, C, 2, 2)
+            t_, v_ = self._pick(img, ftip[b:e].repeat_interleave(S0, 0),
+                                alpha[b:e].repeat_interleave(S0, 0),
+                                ok[b:e].repeat_interleave(S0, 0), k)
+            th.append(t_.view(e - b, S0, *t_.shape[1:]))
+            va.append(v_.view(e - b, S0, *v_.shape[1:]))
+        return torch.cat(th), torch.cat(va)
+
+    def _pick(self, kp: Tensor, ftip: Tensor, alpha: Tensor, ok: Tensor, per_protrusion: int
+              ) -> tuple[Tensor, Tensor]:
+        """The best ``per_protrusion`` table configurations per (finger, protrusion), from the
+        image keypoints kp (B, F, C, k >= 2, 2) and the protrusions' tips ftip (B, P, 2), axis
+        angles alpha (B, P) and validity ok (B, P)."""
         tip = kp[..., -1, :]
         pip = kp[..., -2, :]
-        dt = x.dtype
-        ftip = ftip.to(x.device, dt)  # (B, P, 2)
-        alpha = alpha.to(x.device, dt)  # (B, P)
-        ok = ok.to(x.device)
         d2 = (tip[:, :, None] - ftip[:, None, :, None]).pow(2).sum(-1)  # (B, F, P, C)
         mdir = tip - pip
         ma = torch.atan2(mdir[..., 1], mdir[..., 0])  # (B, F, C)
@@ -140,18 +204,9 @@ class FingerProposals:
         k = min(per_protrusion, cost.shape[-1])
         best = cost.topk(k, dim=-1, largest=False).indices  # (B, F, P, k)
         B, F, P = best.shape[:3]
-        j = (self.cols - self.model.layout.theta.start).to(x.device)  # (F, J_f)
-        table = self.theta.to(x)[:, j]  # (C, F, J_f)
-        fi = torch.arange(F, device=x.device)[None, :, None]
+        j = (self.cols - self.model.layout.theta.start).to(kp.device)  # (F, J_f)
+        table = self.theta.to(kp)[:, j]  # (C, F, J_f)
+        fi = torch.arange(F, device=kp.device)[None, :, None]
         theta = table[best.reshape(B, F, P * k), fi]  # (B, F, M, J_f)
         valid = ok[:, None, :, None].expand(B, F, P, k).reshape(B, F, P * k)
         return theta, valid
-
-
-class _Repeat:
-    """The features a proposal needs, each image repeated S times (for S starts)."""
-
-    def __init__(self, feats, S: int):
-        self.tip = feats.tip.repeat_interleave(S, 0)
-        self.axis = feats.axis.repeat_interleave(S, 0)
-        self.valid = feats.valid.repeat_interleave(S, 0)

@@ -118,6 +118,17 @@ class Camera:
             return q.new_full(q.shape[:1], self.scale)
         return (q * q).sum(-1)
 
+    def image_matrix(self, q: Tensor) -> Tensor:
+        """The weak-perspective and orthographic cameras' linear map from model offsets to
+        image offsets: q (B, 4) -> M (B, 2, 3), ``project(t, q, p) = p @ M.mT + t``. The
+        pinhole has none (a ValueError)."""
+        if self.is_perspective:
+            raise ValueError("Camera.image_matrix: the perspective camera is not linear")
+        M = quat_rotation_matrix(q)[..., :2, :]
+        if self.kind == "orthographic":
+            M = M * (self.scale / (q * q).sum(-1))[:, None, None]
+        return M
+
     def to_camera(self, q: Tensor, p: Tensor) -> Tensor:
         """Camera-frame offsets from the origin (x, y image; z depth, px): q (B, 4), p (B, P, 3)
         -> (B, P, 3). Weak perspective and orthographic see a point at ``t + c_xy``; see
