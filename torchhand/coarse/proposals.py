@@ -139,13 +139,17 @@ class FingerProposals:
         one = self._one_linear_shape(x)  # (B0,)
         if bool(one.all()):
             return self._propose_starts(x, ftip, alpha, ok, per_protrusion)
-        th, va = self._pick(self.keypoints(x.reshape(B0 * S0, n), last=2),
-                            ftip.repeat_interleave(S0, 0), alpha.repeat_interleave(S0, 0),
-                            ok.repeat_interleave(S0, 0), per_protrusion)
-        th, va = th.reshape(B0, S0, *th.shape[1:]), va.reshape(B0, S0, *va.shape[1:])
-        if bool(one.any()):
-            th[one], va[one] = self._propose_starts(x[one], ftip[one], alpha[one], ok[one],
-                                                    per_protrusion)
+        rest = ~one
+        Br = int(rest.sum())
+        tr, vr = self._pick(self.keypoints(x[rest].reshape(Br * S0, n), last=2),
+                            *(v[rest].repeat_interleave(S0, 0) for v in (ftip, alpha, ok)),
+                            per_protrusion)
+        tr, vr = tr.reshape(Br, S0, *tr.shape[1:]), vr.reshape(Br, S0, *vr.shape[1:])
+        if Br == B0:
+            return tr, vr
+        to, vo = self._propose_starts(x[one], ftip[one], alpha[one], ok[one], per_protrusion)
+        th, va = tr.new_empty((B0,) + tr.shape[1:]), vr.new_empty((B0,) + vr.shape[1:])
+        th[rest], va[rest], th[one], va[one] = tr, vr, to, vo
         return th, va
 
     def _one_linear_shape(self, x: Tensor) -> Tensor:
