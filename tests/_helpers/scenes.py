@@ -29,3 +29,22 @@ def experiment_states(user: str, B: int, T: int, seed: int, every: int = 1):
     x = synthesize_motion(m, shape, T, torch.Generator().manual_seed(seed),
                           experiment_motion(SilhouetteExperiment()))
     return m, x[:, ::every]
+
+
+def energy_scene(name: str, seed: int, K: int):
+    """The model file's hand (no corner cut), two sequences' second-frame masks (240×320,
+    ragged) and K float64 candidates per sequence around the first frame's pose, joints
+    jittered by ~0.1 rad: ``(base, masks (2, H, W), cand (2, K, n))``."""
+    from torchhand.model import HandModel
+    from torchhand.model.spec import load_spec
+    from torchhand.synth import Motion, render_masks
+
+    base = HandModel(load_spec(name))
+    g = torch.Generator().manual_seed(seed)
+    x = synthesize_motion(base, base.rough_shape().expand(2, -1), 2, g,
+                          Motion(scale=0.8, wrist=(160., 215.)))
+    masks = torch.from_numpy(render_masks(base, x[:, 1:], 240, 320, seed=0))[:, 0]
+    cand = x[:, :1].expand(-1, K, -1).clone().to(torch.float64)
+    th = base.layout.theta
+    cand[..., th] += 0.1 * torch.randn(cand[..., th].shape, generator=g, dtype=torch.float64)
+    return base, masks, cand

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests._helpers.scenes import energy_scene
 from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
 from torchhand.features import extract_features
 from torchhand.features.distance import SignedDistance
@@ -73,14 +74,7 @@ def test_the_taper_profile_is_each_links_middle_along_its_finger():
 def test_the_energy_with_link_factors_is_the_tapered_models(name):
     """Per sequence, (B, S) link radius factors in ``Target.with_finger_scale`` score as the
     model with its links' thickness changed in the spec (value, gradient, the fast path)."""
-    base = HandModel(load_spec(name))
-    g = torch.Generator().manual_seed(3)
-    x = synthesize_motion(base, base.rough_shape().expand(2, -1), 2, g,
-                          Motion(scale=0.8, wrist=(160., 215.)))
-    masks = torch.from_numpy(render_masks(base, x[:, 1:], 240, 320, seed=0))[:, 0]
-    cand = x[:, :1].expand(-1, 4, -1).clone().to(F64)
-    cand[..., base.layout.theta] += 0.1 * torch.randn(cand[..., base.layout.theta].shape,
-                                                      generator=g, dtype=F64)
+    base, masks, cand = energy_scene(name, seed=3, K=4)
     tapers, scales = [0.5, -0.3], [1.0, 1.2]
     radii = torch.stack([s * base.finger_taper(torch.tensor([t], dtype=F64))[0]
                          for t, s in zip(tapers, scales)])

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from torchhand.coarse.correspondence import FingerTable, SilhouetteObservations, finger_scale
+from tests._helpers.scenes import energy_scene
 from torchhand.experiments.silhouettes import SilhouetteExperiment, experiment_motion
 from torchhand.features import extract_features
 from torchhand.features.distance import SignedDistance
@@ -63,14 +64,7 @@ def test_finger_scale_is_the_median_clamped_and_one_where_nothing_was_seen():
 def test_the_energy_with_a_finger_scale_is_the_thicker_models(name):
     """Per sequence, ``Target.with_finger_scale`` scores as the model with its links that many
     times as thick would (value and gradient), whatever the other sequences' factors."""
-    base = HandModel(load_spec(name))
-    g = torch.Generator().manual_seed(1)
-    x = synthesize_motion(base, base.rough_shape().expand(2, -1), 2, g,
-                          Motion(scale=0.8, wrist=(160., 215.)))
-    masks = torch.from_numpy(render_masks(base, x[:, 1:], 240, 320, seed=0))[:, 0]
-    cand = x[:, :1].expand(-1, 5, -1).clone().to(F64)
-    cand[..., base.layout.theta] += 0.1 * torch.randn(cand[..., base.layout.theta].shape,
-                                                      generator=g, dtype=F64)
+    base, masks, cand = energy_scene(name, seed=1, K=5)
     factors = torch.tensor([0.7, 1.3], dtype=F64)
     target = prepare_target(masks, 3.0, F64)
     kw = dict(sharpness=5.0, scale=0.25)
