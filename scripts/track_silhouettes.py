@@ -31,6 +31,7 @@ import torch
 from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
                                                run_silhouette_experiment)
 from torchhand.plots import plot_calibration
+from torchhand.track import PipelineConfig
 from torchhand.synth import EllipsoidHand, TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
@@ -88,6 +89,9 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", type=Path, default=None, metavar="PNG",
                     help="write the joint angles' calibration curve here (fraction within "
                          "±kσ against k, per model and user, beside a normal error's)")
+    ap.add_argument("--offline", action="store_true",
+                    help="fit offline: a forward and a backward pass, combined "
+                         "(PipelineConfig.offline; twice the time)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
@@ -111,6 +115,7 @@ def main(argv=None) -> int:
                                    image_scale=a.image_scale, yaw_deg=a.yaw,
                                    motion_speed=a.motion_speed, quarter_turns=a.quarter_turns,
                                    known_camera=a.known_camera,
+                                   pipeline=PipelineConfig(offline=a.offline),
                                    hidden_frames=min(SilhouetteExperiment.hidden_frames,
                                                      a.frames))
     except ValueError as err:

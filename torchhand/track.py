@@ -41,6 +41,7 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
+from .offline import combine_passes, reverse_belief, reverse_track
 from .render import hard_silhouettes, project_primitives
 from .resample import StateScaling, hand_sizes, resample_factors, resample_masks
 from .tracker import TrackerConfig, initial_belief
@@ -385,6 +386,12 @@ class PipelineConfig:
     equals one at a time to ~1e-11 there; in float32 the refinement's steps can grow
     round-off to ~1e-2 px over a few frames)."""
     seed: int = 0
+    offline: bool = False
+    """fit each sequence in two passes (:mod:`torchhand.offline`): forward, then backward
+    from the forward pass's last belief, each frame's pose from the pass whose coarse
+    candidate fits better, the candidates the best of both, the shape the forward pass's
+    last. The first frames, which a forward pass must find from nothing, are reached from a
+    settled track. Twice the time; for data sets whose every frame is at hand."""
 
     def __post_init__(self):
         steps = self.track_refine_steps
@@ -446,7 +453,7 @@ class PipelineConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
                                  f"{v!r}")
-        for name in ("adapt_finger_thickness", "candidate_spread", "track_carry",
+        for name in ("adapt_finger_thickness", "candidate_spread", "track_carry", "offline",
                      "track_keep_mirror",
                      "track_keep_predictions", "track_refine_prior"):
             if not isinstance(getattr(self, name), bool):
@@ -495,6 +502,8 @@ class SilhouetteTrack:
     # image pixel: finer than CoarseConfig.grid_scale for small hands
     candidate_energy: Tensor | None = None  # (B, T, K) each kept candidate's silhouette
     # energy (inf in a slot no candidate fills), in the order of ``candidates``
+    backward: Tensor | None = None  # (B, T) bool: the frames whose estimate the backward
+    # pass gave (PipelineConfig.offline; None: one pass)
     finger_taper: Tensor | None = None  # (B, T) how much the model's fingers narrow from base
     # to tip after each frame, which the next frame uses (adapt_finger_taper; 0: the file's)
 
@@ -905,7 +914,8 @@ class SilhouetteTracker:
 
         Args:
             masks: (B, T, H, W) bool/uint8 silhouettes.
-            progress: optional callable ``(t, T)`` after each frame.
+            progress: optional callable ``(t, T)`` after each frame (with ``offline``, T counts
+                both passes' frames, 2 T - 1).
             initial: a belief to continue from (the hypotheses after the frame before
                 ``masks[:, 0]``), instead of the first-frame search.
             keep_cov: also return every frame's covariance of the most probable hypothesis.
@@ -951,7 +961,7 @@ class SilhouetteTracker:
         B = masks.shape[0]
         full = lambda v: torch.full((B,), v, dtype=torch.float64)  # noqa: E731
         if s == 1:
-            tr = self._track(masks, self._workers, progress, initial, keep_cov, 1.0)
+            tr = self._passes(masks, progress, initial, keep_cov, 1.0)
             return dataclasses.replace(tr, resampled=full(1.0), coarse_grid_scale=full(g))
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
@@ -959,13 +969,33 @@ class SilhouetteTracker:
                 mean=sc.to_working(initial.mean), cov=sc.cov_to_working(initial.cov),
                 bias_gain=None if initial.bias_gain is None else
                 sc.rows_to_working(initial.bias_gain))
-        tr = self._track(masks, self._workers, progress, initial, keep_cov, s)
+        tr = self._passes(masks, progress, initial, keep_cov, s)
         return dataclasses.replace(
             tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
             candidates=sc.to_input(tr.candidates),
             cov=None if tr.cov is None else sc.cov_to_input(tr.cov),
             filter_std=None if tr.filter_std is None else sc.std_to_input(tr.filter_std),
             resampled=full(s), coarse_grid_scale=full(g))
+
+    def _passes(self, masks: Tensor, progress, initial: HypothesisSet | None, keep_cov: bool,
+                s: float) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) resampled by ``s``: one pass, or (``offline``) a forward
+        pass, a backward one from its last belief, and the two combined
+        (:mod:`torchhand.offline`)."""
+        T = masks.shape[1]
+        if not self.config.offline or T < 2:
+            return self._track(masks, self._workers, progress, initial, keep_cov, s)[0]
+        total = 2 * T - 1  # the progress counts both passes' frames
+
+        def counted(done: int):
+            return None if progress is None else (lambda t, _T: progress(done + t, total))
+
+        fwd, end = self._track(masks, self._workers, counted(0), initial, keep_cov, s)
+        layout = self.model.layout
+        bwd, _ = self._track(masks[:, :-1].flip(1), self._workers, counted(T),
+                             reverse_belief(end, layout), keep_cov, s,
+                             taper=fwd.finger_taper[:, -1])
+        return combine_passes(fwd, reverse_track(bwd, layout), layout)
 
     def _hand_sizes(self, masks: Tensor) -> Tensor:
         """(B,) float64 each sequence's hand size (:func:`~torchhand.resample.hand_size`) on
@@ -1019,8 +1049,11 @@ class SilhouetteTracker:
         self.close()
 
     def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
-               keep_cov: bool, s: float) -> SilhouetteTrack:
-        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)."""
+               keep_cov: bool, s: float, taper: Tensor | None = None
+               ) -> tuple[SilhouetteTrack, HypothesisSet]:
+        """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)
+        from the belief ``hs`` (None: the first-frame search) and the fingers' ``taper`` (B,)
+        (None: the file's); returns the track and the hypotheses after its last frame."""
         B, T = masks.shape[:2]
 
         def frame(t: int) -> Tensor:  # (B, H', W') frame t as the pipeline sees it
@@ -1038,7 +1071,8 @@ class SilhouetteTracker:
         ratios: list[Tensor] = []  # (B, F) per frame: protrusion widths over the model's
         fscale = None  # (B,) the fingers' thickness over the model's, once seen
         thin = torch.zeros(B, dtype=torch.bool)  # sequences adapting (adapt_thin_fingers_below)
-        taper = torch.zeros(B, dtype=dtype) if cfg.adapt_finger_taper else None  # (B,)
+        taper = None if not cfg.adapt_finger_taper else (  # (B,)
+            torch.zeros(B, dtype=dtype) if taper is None else taper.to(dtype))
         wait = torch.zeros(B, dtype=torch.long)  # frames until a sequence may be re-searched
         # a frame's features depend on its masks alone: the workers extract the next frame's
         # while this process tracks the current one
@@ -1171,5 +1205,5 @@ class SilhouetteTracker:
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
                                st("cov") if keep_cov else None, st("own"), st("fscale"),
                                st("wratio"), candidate_energy=st("cenergy"),
-                               finger_taper=st("taper"))
+                               finger_taper=st("taper")), hs
 

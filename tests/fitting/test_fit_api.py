@@ -121,6 +121,27 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     # half-size masks: small hands, kept as they are, on a finer coarse grid than 1/4
     a = out.arrays(1)
     assert a["resampled"].shape == () and a["resampled"] == 1 and a["coarse_grid_scale"] > 0.25
+    assert "backward" not in a and out.backward is None  # one pass unless asked
+
+
+def test_offline_mask_fit_reports_its_passes_and_one_shape():
+    """``silhouettes.offline``: the result files name the backward pass's frames, every
+    frame carries one shape (the forward pass's last), and the covariance's diagonal is
+    still the reported std."""
+    import dataclasses
+
+    from torchhand.synth import render_masks
+    m, x, _ = _data("two_finger", 2, 4, seed=5)
+    masks = render_masks(m, x, 120, 160, seed=0, scale=0.5)
+    cfg = FitConfig(save_cov=True)
+    cfg = dataclasses.replace(cfg, silhouettes=dataclasses.replace(cfg.silhouettes,
+                                                                   offline=True))
+    out = fit(masks=masks, model=m, config=cfg)
+    a = out.arrays(0)
+    assert a["backward"].shape == (4,) and a["backward"].dtype == bool and not a["backward"][-1]
+    sh = out.is_shape
+    assert torch.equal(out.mean[:, :, sh], out.mean[:, -1:, sh].expand(-1, 4, -1))
+    torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)
 
 
 def test_filtering_only_the_keypoint_rows_equals_hiding_the_others():

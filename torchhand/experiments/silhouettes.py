@@ -213,6 +213,9 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
             **({} if (tp := getattr(track, "finger_taper", None)) is None else {
                 # how much the fingers narrow base -> tip, as read (adapt_finger_taper; else 0)
                 "finger_taper_last_frame_median": float(tp[:, -1].median())}),
+            **({} if (bk := getattr(track, "backward", None)) is None else {
+                # offline fits: the share of frames whose pose the backward pass gave
+                "backward_frame_fraction": float(bk.double().mean())}),
             "finite": bool(torch.isfinite(track.mean).all())}
 
 

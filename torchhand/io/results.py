@@ -23,6 +23,8 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
     finger_taper (T,)           silhouette fits: how much the model's fingers narrow from base
                                 to tip (relative to their mean width), read up to each frame
                                 (0: the model file's; adapt_finger_taper)
+    backward (T,) bool          offline silhouette fits (silhouettes.offline): the frames
+                                whose pose the backward pass gave (torchhand.offline)
     resampled (), coarse_grid_scale ()
                                 silhouette fits: the factor the masks were resampled by (large
                                 hands; estimates are in the input's pixels), the coarse grid's
