@@ -381,3 +381,11 @@ pipeline:
   dtype: float32
   # seed of the coarse stage's random draws.
   seed: 0
+  # fit offline: a forward pass, then a backward pass from its last belief; each frame's pose
+  # from the pass whose best coarse candidate fits better, the kept candidates the best of
+  # both, the shape the forward pass's after the last frame. The first frames, which a forward
+  # pass must find from nothing, are reached from a settled track: candidate recall
+  # 0.921 / 0.932 -> 0.966 / 0.961 on hands drawn as ellipsoids (25 seeds per user). Twice the
+  # time.
+  # off: the experiment measures the online track (track_silhouettes.py --offline: on).
+  offline: false

@@ -382,3 +382,11 @@ silhouettes:
   dtype: float32
   # seed of the coarse stage's random draws.
   seed: 0
+  # fit offline: a forward pass, then a backward pass from its last belief; each frame's pose
+  # from the pass whose best coarse candidate fits better, the kept candidates the best of
+  # both, the shape the forward pass's after the last frame. The first frames, which a forward
+  # pass must find from nothing, are reached from a settled track: candidate recall
+  # 0.921 / 0.932 -> 0.966 / 0.961 on hands drawn as ellipsoids (25 seeds per user). Twice the
+  # time.
+  # a data set's frames are all at hand: on by default here (torchhand fit --online: off).
+  offline: true

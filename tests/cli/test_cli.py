@@ -102,6 +102,15 @@ def test_masks_from_png_folder_and_video(tmp_path, capsys):
         r = load_result(out / f"{name}.npz")
         assert r["mean"].shape[0] == 3 and r["cov"].shape == (3,) + r["mean"].shape[1:] * 2
         assert np.isfinite(r["mean"]).all()
+        assert r["backward"].shape == (3,) and r["backward"].dtype == bool  # offline: 2 passes
+    # --online: the forward pass alone, whose last frame the offline fit keeps as it is
+    rc, so, se = _run(capsys, "fit", str(png), "--out", str(tmp_path / "online"), "--quiet",
+                      "--online", *FAST)
+    assert rc == 0, se
+    on, off = load_result(tmp_path / "online" / "clip_png.npz"), load_result(out / "clip_png.npz")
+    assert "backward" not in on and "offline: false" in (tmp_path / "online" / "config.yaml"
+                                                        ).read_text()
+    np.testing.assert_array_equal(on["mean"][-1], off["mean"][-1])
     # a file with both inputs: --use picks the masks; a keypoint-only file then fails alone
     both = tmp_path / "both"
     both.mkdir()

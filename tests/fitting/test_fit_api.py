@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -109,7 +110,10 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     from torchhand.synth import render_masks
     m, x, _ = _data("two_finger", 2, 3, seed=5)
     masks = render_masks(m, x, 120, 160, seed=0, scale=0.5)
-    out = fit(masks=masks, model=m, config=FitConfig(save_cov=True))
+    cfg = FitConfig(save_cov=True)
+    cfg = dataclasses.replace(cfg, silhouettes=dataclasses.replace(cfg.silhouettes,
+                                                                   offline=False))
+    out = fit(masks=masks, model=m, config=cfg)
     n = m.n + 1  # the silhouette pipeline estimates the palm's corner cut: rc after rd
     assert out.names == m.layout.names + ("rc",) and out.is_shape[-4:].all()
     assert out.mean.shape == (2, 3, n) and out.cov.shape == (2, 3, n, n)
@@ -121,22 +125,17 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     # half-size masks: small hands, kept as they are, on a finer coarse grid than 1/4
     a = out.arrays(1)
     assert a["resampled"].shape == () and a["resampled"] == 1 and a["coarse_grid_scale"] > 0.25
-    assert "backward" not in a and out.backward is None  # one pass unless asked
+    assert "backward" not in a and out.backward is None  # online: one pass
 
 
 def test_offline_mask_fit_reports_its_passes_and_one_shape():
-    """``silhouettes.offline``: the result files name the backward pass's frames, every
-    frame carries one shape (the forward pass's last), and the covariance's diagonal is
-    still the reported std."""
-    import dataclasses
-
+    """``silhouettes.offline`` (the fit's default): the result files name the backward
+    pass's frames, every frame carries one shape (the forward pass's last), and the
+    covariance's diagonal is still the reported std."""
     from torchhand.synth import render_masks
     m, x, _ = _data("two_finger", 2, 4, seed=5)
     masks = render_masks(m, x, 120, 160, seed=0, scale=0.5)
-    cfg = FitConfig(save_cov=True)
-    cfg = dataclasses.replace(cfg, silhouettes=dataclasses.replace(cfg.silhouettes,
-                                                                   offline=True))
-    out = fit(masks=masks, model=m, config=cfg)
+    out = fit(masks=masks, model=m, config=FitConfig(save_cov=True))
     a = out.arrays(0)
     assert a["backward"].shape == (4,) and a["backward"].dtype == bool and not a["backward"][-1]
     sh = out.is_shape
@@ -226,3 +225,23 @@ def test_focal_candidates_refuse_masks():
     masks = torch.zeros(1, 2, 40, 40, dtype=torch.uint8)
     with pytest.raises(ValueError, match="keypoint input only"):
         fit(masks=masks, config=FitConfig(principal_point=PP, focal_candidates_px=(0.0, 250.0)))
+
+
+def test_offline_mask_sequences_of_other_lengths_fit_as_alone(tmp_path):
+    """A chunk of mask sequences of different lengths: an offline fit's backward pass starts at
+    each sequence's own last frame (not at a padded one), so each equals its fit alone."""
+    from torchhand.fitting.dataset import fit_chunk
+    from torchhand.io.inputs import discover
+    from torchhand.synth import render_masks
+    m, x, _ = _data("two_finger", 2, 5, seed=5)
+    masks = np.asarray(render_masks(m, x, 120, 160, seed=0, scale=0.5), np.uint8)
+    np.savez(tmp_path / "long.npz", masks=masks[0])
+    np.savez(tmp_path / "short.npz", masks=masks[1, :3])
+    cfg = FitConfig(threads=1)
+    both = fit_chunk(discover([tmp_path]), cfg)
+    assert [r.name for r in both] == ["long", "short"] and all(r.error is None for r in both)
+    for r in both:
+        alone = fit_chunk(discover([tmp_path / f"{r.name}.npz"]), cfg)[0]
+        assert r.arrays["mean"].shape[0] == (5 if r.name == "long" else 3)
+        for k in ("mean", "std", "backward", "keypoints"):
+            np.testing.assert_array_equal(r.arrays[k], alone.arrays[k], err_msg=k)

@@ -49,7 +49,7 @@ def test_defaults():
     assert cfg.threads == 0 and cfg.save_cov is False
     assert cfg.keypoints == TrackerConfig(hypotheses=1, init_angle_std_deg=30.0, init_quat_std=0.05,
                                           init_translation_std=5.0)
-    assert cfg.silhouettes == PipelineConfig()
+    assert cfg.silhouettes == PipelineConfig(offline=True)  # a data set's frames are at hand
 
 
 def test_empty_file_is_the_defaults(tmp_path):

@@ -42,6 +42,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     "covariance")
     ap.add_argument("--use", choices=["auto", "keypoints", "masks"], default=None,
                     help="which input to fit where a file has both (default auto: keypoints)")
+    ap.add_argument("--online", action="store_true", help="silhouette input: one forward "
+                    "pass, as a live track would see the frames, instead of the offline fit "
+                    "(a forward and a backward pass; silhouettes.offline) at half the time")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -54,6 +57,8 @@ def resolve_config(args: argparse.Namespace) -> FitConfig:
             overrides[field] = v
     if args.save_cov:
         overrides["save_cov"] = True
+    if args.online:
+        overrides["silhouettes.offline"] = False
     return load_config(args.config, overrides)  # a path, or a shipped name (fit/keypoints)
 
 

@@ -149,7 +149,8 @@ def fit_chunk(sources: list[SequenceSource], config: FitConfig, progress=None
 
     ``progress``: optional ``(t, T)`` callback per frame of the mask pipeline (a long chunk).
 
-    Keypoint sequences are fitted together, mask sequences together per frame size; a group
+    Keypoint sequences are fitted together, mask sequences together per frame size (and,
+    offline, per length: the backward pass starts at each sequence's last frame); a group
     whose batched fit raises is fitted one sequence at a time, so one bad sequence fails alone.
     """
     threads = torch.get_num_threads()
@@ -173,7 +174,11 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
             if seq.keypoints is not None and seq.keypoints.shape[1] != K:
                 raise InputError(f"{src.path}: keypoints has {seq.keypoints.shape[1]} per frame; "
                                  f"expected {K} for model {model.name!r}")
-            key = ("keypoints",) if seq.keypoints is not None else ("masks",) + seq.masks.shape[1:]
+            # an offline mask fit runs backwards from each sequence's last frame: a shorter
+            # sequence padded with blank frames would start it from the padding's end
+            key = (("keypoints",) if seq.keypoints is not None else
+                   ("masks",) + seq.masks.shape[1:]
+                   + ((seq.T,) if config.silhouettes.offline else ()))
             groups.setdefault(key, []).append(seq)
         except Exception as e:  # noqa: BLE001 — a sequence that cannot be read fails alone
             results[src.name] = SequenceResult(src.name, str(src.path), error=_one_line(e))
@@ -200,7 +205,7 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
 
 def _with_camera(model, config: FitConfig, key: tuple):
     """``model`` seen through ``config``'s pinhole camera (if it has one) for a group of
-    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W)``). With
+    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W[, T])``). With
     ``focal_candidates_px`` the fit itself tries each camera (keypoints only)."""
     if config.focal_candidates_px:
         if key[0] == "masks":

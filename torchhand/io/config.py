@@ -60,6 +60,12 @@ def _keypoint_tracker() -> TrackerConfig:
                          init_translation_std=5.0)
 
 
+def _offline_pipeline() -> PipelineConfig:
+    # every frame of a data set is at hand: the backward pass reaches the first frames from a
+    # settled track (candidate recall ~+0.04 on hands not made of the model's primitives)
+    return PipelineConfig(offline=True)
+
+
 @dataclass(frozen=True)
 class FitConfig:
     """Settings of ``torchhand fit``: which model, how to batch, and every filter setting."""
@@ -94,9 +100,11 @@ class FitConfig:
     keypoints: TrackerConfig = field(default_factory=_keypoint_tracker)
     """settings of the filter for keypoint input: noise levels, thresholds and the hypothesis
     capacity (1: one EKF per sequence)."""
-    silhouettes: PipelineConfig = field(default_factory=PipelineConfig)
+    silhouettes: PipelineConfig = field(default_factory=_offline_pipeline)
     """settings of the silhouette pipeline: features, coarse search (``coarse.candidates``),
-    observations and its own tracker (``tracker.hypotheses``)."""
+    observations and its own tracker (``tracker.hypotheses``). A data-set fit has every frame
+    at hand, so it fits offline (``offline``: a forward and a backward pass) unless told not
+    to."""
 
     def __post_init__(self):
         if not (isinstance(self.model, str) and self.model):
