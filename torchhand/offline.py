@@ -19,6 +19,10 @@ The shape comes from the forward pass alone because the backward pass starts fro
 that has seen every frame and then sees them again: its shape's variance counts the data
 twice. The forward pass's last shape has seen every frame once. Frame T-1 is the forward
 pass's (the backward pass starts after it).
+
+Sequences of different lengths ``L`` (B,) padded to T frames run in one batch: each one's
+backward pass starts from its belief after its own frame L - 1 over its frames L - 2 .. 0,
+then blank padding; a sequence's result over its frames is what it alone gives.
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ from .tracker import HypothesisSet
 if TYPE_CHECKING:
     from .track import SilhouetteTrack
 
-__all__ = ["combine_passes", "reverse_belief", "reverse_track"]
+__all__ = ["combine_passes", "reverse_belief", "reverse_track", "reversed_frames",
+           "where_sequences"]
 
 
 def _time_sign(layout: ParameterLayout, like: Tensor) -> Tensor:
@@ -43,6 +48,36 @@ def _time_sign(layout: ParameterLayout, like: Tensor) -> Tensor:
     s = torch.ones(layout.n, dtype=like.dtype, device=like.device)
     s[layout.dtheta] = -1
     return s
+
+
+def _backward_index(lengths: Tensor, T: int) -> tuple[Tensor, Tensor]:
+    """(B, T - 1) for each backward step k of each sequence the forward frame it sees,
+    L - 2 - k, clamped to 0, and whether it is one of the sequence's frames (k < L - 1)."""
+    k = torch.arange(T - 1, device=lengths.device)
+    src = lengths[:, None] - 2 - k
+    return src.clamp(min=0), src >= 0
+
+
+def reversed_frames(masks: Tensor, lengths: Tensor) -> Tensor:
+    """(B, T - 1, H, W): each sequence's frames ``L - 2 .. 0`` of ``masks`` (B, T, H, W),
+    ``lengths`` L (B,), then blank frames."""
+    B, T = masks.shape[:2]
+    src, real = _backward_index(lengths.to(masks.device), T)
+    out = masks[torch.arange(B, device=masks.device)[:, None], src]
+    return torch.where(real[..., None, None], out, torch.zeros((), dtype=masks.dtype,
+                                                                device=masks.device))
+
+
+def where_sequences(sel: Tensor, a: HypothesisSet, b: HypothesisSet) -> HypothesisSet:
+    """The hypotheses of ``a`` for the sequences where ``sel`` (B,) is True, else of ``b``
+    (fresh tensors: neither is aliased)."""
+    def pick(x: Tensor | None, y: Tensor | None) -> Tensor | None:
+        if x is None:
+            return None
+        return torch.where(sel.view(-1, *([1] * (x.dim() - 1))), x, y)
+
+    return a.replace(**{f.name: pick(getattr(a, f.name), getattr(b, f.name))
+                        for f in dataclasses.fields(a)})
 
 
 def reverse_belief(hs: HypothesisSet, layout: ParameterLayout) -> HypothesisSet:
@@ -54,12 +89,21 @@ def reverse_belief(hs: HypothesisSet, layout: ParameterLayout) -> HypothesisSet:
                       bias_gain=None if hs.bias_gain is None else hs.bias_gain * s[:, None])
 
 
-def reverse_track(track: "SilhouetteTrack", layout: ParameterLayout) -> "SilhouetteTrack":
-    """A track of reversed masks in the masks' own frame order: every per-frame field
-    (``(B, T, ...)``) flipped in time, the joint velocities of ``mean``, ``candidates`` and
-    ``cov`` flipped in sign."""
+def reverse_track(track: "SilhouetteTrack", layout: ParameterLayout,
+                  lengths: Tensor | None = None) -> "SilhouetteTrack":
+    """A backward pass's track (T - 1 frames, of :func:`reversed_frames` of masks of
+    ``lengths`` (B,); None: all T) in the masks' own frame order: every per-frame field
+    (``(B, T - 1, ...)``) at frame t from the pass's step L - 2 - t (for t >= L - 1, a filler:
+    step 0), the joint velocities of ``mean``, ``candidates`` and ``cov`` flipped in sign."""
     s = _time_sign(layout, track.mean)
-    out = {f.name: v.flip(1) for f in dataclasses.fields(track)
+    B, T1 = track.mean.shape[:2]
+    if lengths is None:
+        order = lambda v: v.flip(1)  # noqa: E731
+    else:
+        src, _ = _backward_index(lengths.to(track.mean.device), T1 + 1)
+        ar = torch.arange(B, device=src.device)[:, None]
+        order = lambda v: v[ar, src]  # noqa: E731  (the map t <-> L - 2 - t is its own inverse)
+    out = {f.name: order(v) for f in dataclasses.fields(track)
            if isinstance(v := getattr(track, f.name), Tensor) and v.dim() >= 2}
     out["mean"] = out["mean"] * s
     out["candidates"] = out["candidates"] * s
@@ -68,10 +112,12 @@ def reverse_track(track: "SilhouetteTrack", layout: ParameterLayout) -> "Silhoue
     return dataclasses.replace(track, **out)
 
 
-def combine_passes(fwd: "SilhouetteTrack", bwd: "SilhouetteTrack",
-                   layout: ParameterLayout) -> "SilhouetteTrack":
+def combine_passes(fwd: "SilhouetteTrack", bwd: "SilhouetteTrack", layout: ParameterLayout,
+                   lengths: Tensor | None = None) -> "SilhouetteTrack":
     """The offline track from a forward pass over T frames and a backward pass over the
-    first T - 1 (both in the masks' frame order, :func:`reverse_track`).
+    first T - 1 (both in the masks' frame order, :func:`reverse_track`), of sequences of
+    ``lengths`` (B,) frames (None: all T; at frames t >= L - 1 the forward pass's alone, and
+    "last frame" below is frame L - 1).
 
     Returns:
         A track of T frames: each frame's fields from the pass with the lower
@@ -86,8 +132,13 @@ def combine_passes(fwd: "SilhouetteTrack", bwd: "SilhouetteTrack",
     if bwd.mean.shape[:2] != (B, T - 1):
         raise ValueError(f"bwd: expected a track of B = {B} sequences and T - 1 = {T - 1} "
                          f"frames, got {tuple(bwd.mean.shape[:2])}")
-    back = torch.cat([bwd.coarse_energy < fwd.coarse_energy[:, :-1],
-                      torch.zeros(B, 1, dtype=torch.bool, device=fwd.mean.device)], 1)
+    dev = fwd.mean.device
+    L = torch.full((B,), T, device=dev) if lengths is None else lengths.to(dev)
+    last = L - 1
+    real = torch.arange(T, device=dev) < last[:, None]  # (B, T) frames the backward pass saw
+    back = real & torch.cat([bwd.coarse_energy < fwd.coarse_energy[:, :-1],
+                             torch.zeros(B, 1, dtype=torch.bool, device=dev)], 1)
+    ar = torch.arange(B, device=dev)
 
     def pick(f: Tensor, b: Tensor) -> Tensor:  # (B, T, ...) per frame from one pass
         b = torch.cat([b, f[:, -1:]], 1)
@@ -104,8 +155,9 @@ def combine_passes(fwd: "SilhouetteTrack", bwd: "SilhouetteTrack",
     e = torch.cat([fwd.candidate_energy, torch.cat([bwd.candidate_energy,
                                                     fwd.candidate_energy[:, -1:]], 1)], 2)
     both = torch.cat([fwd.candidates, torch.cat([bwd.candidates, fwd.candidates[:, -1:]], 1)], 2)
-    # the forward pass's last frame appears twice: its copy is dropped by an infinite energy
-    e[:, -1, K:] = torch.inf
+    # the backward pass's filler frames (the forward pass's last frame, or one past a
+    # sequence's end) are dropped by an infinite energy
+    e[..., K:] = e[..., K:].masked_fill(~real[..., None], torch.inf)
     order = torch.sort(e, dim=2, stable=True).indices[:, :, :K]
     out["candidate_energy"] = e.gather(2, order)
     out["candidates"] = both.gather(2, order[..., None].expand(-1, -1, -1, both.shape[-1]))
@@ -114,13 +166,13 @@ def combine_passes(fwd: "SilhouetteTrack", bwd: "SilhouetteTrack",
         v = out.get(name)
         if v is not None:
             v = v.clone()
-            v[..., sh] = getattr(fwd, name)[:, -1:, sh]
+            v[..., sh] = getattr(fwd, name)[ar, last][:, None, sh]
             out[name] = v
     if fwd.cov is not None:
         c = out["cov"].clone()
         c[..., sh, :] = 0
         c[..., :, sh] = 0
-        c[..., sh, sh] = fwd.cov[:, -1:, sh, sh]
+        c[..., sh, sh] = fwd.cov[ar, last][:, None, sh, sh]
         out["cov"] = c
     secs = {k: fwd.seconds.get(k, 0) + bwd.seconds.get(k, 0)
             for k in dict.fromkeys([*fwd.seconds, *bwd.seconds])}

@@ -12,6 +12,10 @@ Data flow per frame, for B sequences at once::
 The first frame has no prediction: the coarse stage starts from the rough model alone (the
 hand's image direction, position and size from the features; orientation and joint angles
 searched), and its best candidates become the initial hypotheses.
+
+Offline (``PipelineConfig.offline``) the same per-frame loop runs twice: forward over the
+frames, then backward from the forward pass's last belief, the two combined per frame
+(:mod:`torchhand.offline`).
 """
 
 from __future__ import annotations
@@ -41,7 +45,8 @@ from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
 from .model.symmetry import mirror_symmetry
-from .offline import combine_passes, reverse_belief, reverse_track
+from .offline import (combine_passes, reverse_belief, reverse_track, reversed_frames,
+                      where_sequences)
 from .render import hard_silhouettes, project_primitives
 from .resample import StateScaling, hand_sizes, resample_factors, resample_masks
 from .tracker import TrackerConfig, initial_belief
@@ -514,6 +519,20 @@ class SilhouetteTrack:
             if isinstance(getattr(self, f.name), Tensor)})
 
 
+def _checked_lengths(lengths, B: int, T: int) -> Tensor:
+    """(B,) long: ``lengths`` checked to be B frame counts in [1, T] (None: all T)."""
+    if lengths is None:
+        return torch.full((B,), T, dtype=torch.long)
+    v = torch.as_tensor(lengths)
+    if v.shape != (B,) or v.is_floating_point() or v.dtype == torch.bool:
+        raise ValueError(f"lengths: expected (B,) = ({B},) ints, got {v.dtype} of shape "
+                         f"{tuple(v.shape)}")
+    if ((v < 1) | (v > T)).any():
+        raise ValueError(f"lengths: expected frame counts in [1, T = {T}], got "
+                         f"{v.min().item()} .. {v.max().item()}")
+    return v.long()
+
+
 def _gather(parts: list[tuple[Tensor, "SilhouetteTrack"]], B: int, size: Tensor
             ) -> "SilhouetteTrack":
     """One track of B sequences from tracks of some of their rows ``(rows (b,), track)``;
@@ -909,7 +928,8 @@ class SilhouetteTracker:
 
     # ------------------------------------------------------------------------------ frames
     def track(self, masks: Tensor | np.ndarray, progress=None,
-              initial: HypothesisSet | None = None, keep_cov: bool = False) -> SilhouetteTrack:
+              initial: HypothesisSet | None = None, keep_cov: bool = False,
+              lengths=None) -> SilhouetteTrack:
         """Track B sequences of T masks.
 
         Args:
@@ -919,9 +939,14 @@ class SilhouetteTracker:
             initial: a belief to continue from (the hypotheses after the frame before
                 ``masks[:, 0]``), instead of the first-frame search.
             keep_cov: also return every frame's covariance of the most probable hypothesis.
+            lengths: (B,) ints in [1, T], or None (all T): each sequence's own frame count,
+                the frames after it padding. Offline, the backward pass starts at each
+                sequence's own last frame; a sequence's estimates over its frames are then
+                what it alone gives. (One pass is causal: padding after the end changes
+                nothing before it.)
 
         Returns:
-            A :class:`SilhouetteTrack`.
+            A :class:`SilhouetteTrack` of T frames (a sequence's after its length: padding).
         """
         masks = torch.as_tensor(masks)
         B = check_shape(masks, "B T H W", name="masks",
@@ -932,6 +957,7 @@ class SilhouetteTracker:
         if initial is not None and initial.mean.shape[0] != B:
             raise ValueError(f"initial: expected a hypothesis set of B = {B} sequences, got "
                              f"{initial.mean.shape[0]}")
+        lengths = _checked_lengths(lengths, B, masks.shape[1])
         if self._workers is None:  # started once, kept for the tracker's later calls
             self._workers = FeatureWorkers(self.config.features)
         size = self._hand_sizes(masks)
@@ -940,7 +966,8 @@ class SilhouetteTracker:
         # own size alone, whatever else is in its batch
         keys, which = np.unique(np.stack([factor, grid], 1), axis=0, return_inverse=True)
         if len(keys) == 1:
-            tr = self._track_sized(masks, progress, initial, keep_cov, *keys[0].tolist())
+            tr = self._track_sized(masks, progress, initial, keep_cov, *keys[0].tolist(),
+                                   lengths=lengths)
             return dataclasses.replace(tr, hand_size_px=size)
         parts = []
         for i, (s, g) in enumerate(keys.tolist()):
@@ -950,18 +977,19 @@ class SilhouetteTracker:
                 if getattr(initial, f.name) is not None})
             part_progress = None if progress is None else (
                 lambda t, T, i=i: progress(i * T + t, len(keys) * T))
-            parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g)))
+            parts.append((idx, self._track_sized(masks[idx], part_progress, sub, keep_cov, s, g,
+                                                 lengths=lengths[idx])))
         return _gather(parts, B, size)
 
     def _track_sized(self, masks: Tensor, progress, initial: HypothesisSet | None,
-                     keep_cov: bool, s: float, g: float) -> SilhouetteTrack:
-        """Tracks masks (B, T, H, W) resampled by ``s`` on a coarse grid of scale ``g``, the
-        estimates mapped back to the input's pixels."""
+                     keep_cov: bool, s: float, g: float, lengths: Tensor) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) of ``lengths`` (B,) frames resampled by ``s`` on a coarse
+        grid of scale ``g``, the estimates mapped back to the input's pixels."""
         self.matcher = self._matcher_for(g)
         B = masks.shape[0]
         full = lambda v: torch.full((B,), v, dtype=torch.float64)  # noqa: E731
         if s == 1:
-            tr = self._passes(masks, progress, initial, keep_cov, 1.0)
+            tr = self._passes(masks, progress, initial, keep_cov, 1.0, lengths)
             return dataclasses.replace(tr, resampled=full(1.0), coarse_grid_scale=full(g))
         sc = StateScaling(self.model.layout, s)
         if initial is not None:
@@ -969,7 +997,7 @@ class SilhouetteTracker:
                 mean=sc.to_working(initial.mean), cov=sc.cov_to_working(initial.cov),
                 bias_gain=None if initial.bias_gain is None else
                 sc.rows_to_working(initial.bias_gain))
-        tr = self._passes(masks, progress, initial, keep_cov, s)
+        tr = self._passes(masks, progress, initial, keep_cov, s, lengths)
         return dataclasses.replace(
             tr, mean=sc.to_input(tr.mean), std=sc.std_to_input(tr.std),
             candidates=sc.to_input(tr.candidates),
@@ -978,10 +1006,10 @@ class SilhouetteTracker:
             resampled=full(s), coarse_grid_scale=full(g))
 
     def _passes(self, masks: Tensor, progress, initial: HypothesisSet | None, keep_cov: bool,
-                s: float) -> SilhouetteTrack:
-        """Tracks masks (B, T, H, W) resampled by ``s``: one pass, or (``offline``) a forward
-        pass, a backward one from its last belief, and the two combined
-        (:mod:`torchhand.offline`)."""
+                s: float, lengths: Tensor) -> SilhouetteTrack:
+        """Tracks masks (B, T, H, W) of ``lengths`` (B,) frames resampled by ``s``: one pass,
+        or (``offline``) a forward pass, a backward one from each sequence's belief after its
+        last frame, and the two combined (:mod:`torchhand.offline`)."""
         T = masks.shape[1]
         if not self.config.offline or T < 2:
             return self._track(masks, self._workers, progress, initial, keep_cov, s)[0]
@@ -990,12 +1018,14 @@ class SilhouetteTracker:
         def counted(done: int):
             return None if progress is None else (lambda t, _T: progress(done + t, total))
 
-        fwd, end = self._track(masks, self._workers, counted(0), initial, keep_cov, s)
+        last = lengths - 1  # (B,) each sequence's last frame
+        fwd, end = self._track(masks, self._workers, counted(0), initial, keep_cov, s,
+                               keep_at=last)
         layout = self.model.layout
-        bwd, _ = self._track(masks[:, :-1].flip(1), self._workers, counted(T),
-                             reverse_belief(end, layout), keep_cov, s,
-                             taper=fwd.finger_taper[:, -1])
-        return combine_passes(fwd, reverse_track(bwd, layout), layout)
+        taper = fwd.finger_taper.gather(1, last[:, None])[:, 0]
+        bwd, _ = self._track(reversed_frames(masks, lengths), self._workers, counted(T),
+                             reverse_belief(end, layout), keep_cov, s, taper=taper)
+        return combine_passes(fwd, reverse_track(bwd, layout, lengths), layout, lengths)
 
     def _hand_sizes(self, masks: Tensor) -> Tensor:
         """(B,) float64 each sequence's hand size (:func:`~torchhand.resample.hand_size`) on
@@ -1049,11 +1079,12 @@ class SilhouetteTracker:
         self.close()
 
     def _track(self, masks: Tensor, workers: FeatureWorkers, progress, hs: HypothesisSet | None,
-               keep_cov: bool, s: float, taper: Tensor | None = None
-               ) -> tuple[SilhouetteTrack, HypothesisSet]:
+               keep_cov: bool, s: float, taper: Tensor | None = None,
+               keep_at: Tensor | None = None) -> tuple[SilhouetteTrack, HypothesisSet]:
         """Tracks masks (B, T, H, W) resampled by ``s`` (estimates in the resampled pixels)
         from the belief ``hs`` (None: the first-frame search) and the fingers' ``taper`` (B,)
-        (None: the file's); returns the track and the hypotheses after its last frame."""
+        (None: the file's); returns the track and the hypotheses after frame ``keep_at`` (B,)
+        of each sequence (None: after the last)."""
         B, T = masks.shape[:2]
 
         def frame(t: int) -> Tensor:  # (B, H', W') frame t as the pipeline sees it
@@ -1080,6 +1111,7 @@ class SilhouetteTracker:
         pending = workers.submit(now)
         carried = None  # the last frame's kept candidates, and its best hypothesis' estimate
         hs = self._with_bias_gain(hs)
+        kept = None  # (keep_at) the hypotheses after each sequence's frame keep_at
         for t in range(T):
             t0 = time.perf_counter()
             pm = None  # the most probable hypothesis' prediction, on a tracked frame
@@ -1196,6 +1228,8 @@ class SilhouetteTracker:
             out["cenergy"].append(res.energy)
             out["rows"].append(torch.isfinite(sobs.y).sum(-1))
             out["fingers"].append((sobs.match >= 0).sum(-1))
+            if keep_at is not None:  # each sequence's hypotheses after its own last frame
+                kept = where_sequences(keep_at == t, hs, hs if kept is None else kept)
             if progress:
                 progress(t + 1, T)
             if t + 1 < T:
@@ -1205,5 +1239,5 @@ class SilhouetteTracker:
                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
                                st("cov") if keep_cov else None, st("own"), st("fscale"),
                                st("wratio"), candidate_energy=st("cenergy"),
-                               finger_taper=st("taper")), hs
+                               finger_taper=st("taper")), hs if keep_at is None else kept
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from torchhand.coarse.search import CoarseConfig
-from torchhand.offline import combine_passes, reverse_belief, reverse_track
+from torchhand.offline import (combine_passes, reverse_belief, reverse_track, reversed_frames,
+                               where_sequences)
 from torchhand.synth import Motion, render_masks, synthesize_motion
 from torchhand.track import PipelineConfig, SilhouetteTrack, SilhouetteTracker
 from torchhand.tracker import HypothesisSet, TrackerConfig, initial_belief
@@ -76,42 +77,47 @@ def _fake_track(B, T, K, n, g, seconds) -> SilhouetteTrack:
         finger_taper=r(B, T))
 
 
-def test_combined_passes_follow_their_rules_entry_by_entry(model):
+@pytest.mark.parametrize("lengths", [None, (5, 3, 1)])
+def test_combined_passes_follow_their_rules_entry_by_entry(model, lengths):
     """Against a loop over sequences and frames: each frame's fields from the pass with the
-    lower best energy (the last frame always the forward's), the K lowest-energy candidates
-    of both passes, every frame's shape the forward pass's last, and the covariance's pose
-    block from the chosen pass beside that shape block."""
+    lower best energy (a sequence's last frame, and the padding after it, always the
+    forward's), the K lowest-energy candidates of both passes, every frame's shape the
+    forward pass's at the sequence's last frame, and the covariance's pose block from the
+    chosen pass beside that shape block."""
     L = model.layout
     B, T, K, n = 3, 5, 4, L.n
     g = torch.Generator().manual_seed(2)
     fwd = _fake_track(B, T, K, n, g, {"coarse": 1.0, "redetected": 2})
     bwd = _fake_track(B, T - 1, K, n, g, {"coarse": 0.5, "recovered": 1})
-    out = combine_passes(fwd, bwd, L)
+    out = combine_passes(fwd, bwd, L, None if lengths is None else torch.tensor(lengths))
     assert out.seconds == {"coarse": 1.5, "redetected": 2, "recovered": 1}
     sh, po = L.shape, L.pose
     for b in range(B):
+        end = T - 1 if lengths is None else lengths[b] - 1
         for t in range(T):
-            back = t < T - 1 and bool(bwd.coarse_energy[b, t] < fwd.coarse_energy[b, t])
+            back = t < end and bool(bwd.coarse_energy[b, t] < fwd.coarse_energy[b, t])
             assert bool(out.backward[b, t]) == back
             src = bwd if back else fwd
             assert torch.equal(out.mean[b, t, po], src.mean[b, t, po])
             assert torch.equal(out.std[b, t, po], src.std[b, t, po])
-            assert torch.equal(out.mean[b, t, sh], fwd.mean[b, -1, sh])
-            assert torch.equal(out.filter_std[b, t, sh], fwd.filter_std[b, -1, sh])
+            assert torch.equal(out.mean[b, t, sh], fwd.mean[b, end, sh])
+            assert torch.equal(out.filter_std[b, t, sh], fwd.filter_std[b, end, sh])
             assert torch.equal(out.cov[b, t, po, po], src.cov[b, t, po, po])
-            assert torch.equal(out.cov[b, t, sh, sh], fwd.cov[b, -1, sh, sh])
+            assert torch.equal(out.cov[b, t, sh, sh], fwd.cov[b, end, sh, sh])
             assert not out.cov[b, t, po, sh].any()
             for name in ("n_live", "finger_taper", "coarse_energy"):
                 assert torch.equal(getattr(out, name)[b, t], getattr(src, name)[b, t])
             pool = [(float(e), c) for e, c in zip(fwd.candidate_energy[b, t],
                                                    fwd.candidates[b, t])]
-            if t < T - 1:
+            if t < end:
                 pool += [(float(e), c) for e, c in zip(bwd.candidate_energy[b, t],
                                                         bwd.candidates[b, t])]
             best = sorted(pool, key=lambda p: p[0])[:K]  # sorted() is stable too
             assert out.candidate_energy[b, t].tolist() == [e for e, _ in best]
             assert torch.equal(out.candidates[b, t], torch.stack([c for _, c in best]))
     assert bool(out.backward.any()) and not bool(out.backward.all())
+    if lengths is not None:
+        assert not out.backward[2].any()  # one frame: the forward pass's alone
     with pytest.raises(ValueError, match="T - 1 = 4 frames"):
         combine_passes(fwd, fwd, L)
 
@@ -129,6 +135,38 @@ def test_reverse_track_flips_time_and_velocities(model):
     assert torch.equal(rv.cov[..., th, dth], -tr.cov.flip(1)[..., th, dth])
     assert torch.equal(rv.cov[..., dth, dth], tr.cov.flip(1)[..., dth, dth])
     assert torch.equal(reverse_track(rv, L).cov, tr.cov)
+
+
+def test_backward_frames_of_sequences_of_their_own_lengths():
+    """Each sequence's frames L - 2 .. 0 in that order, then blank; the reordered backward
+    track puts step L - 2 - t at frame t; ``where_sequences`` picks per sequence."""
+    B, T = 3, 5
+    lengths = torch.tensor([5, 3, 1])
+    masks = torch.arange(1, B * T + 1, dtype=torch.uint8).view(B, T, 1, 1).expand(B, T, 2, 2)
+    rev = reversed_frames(masks, lengths)
+    for b in range(B):
+        for k in range(T - 1):
+            want = masks[b, lengths[b] - 2 - k] if k < lengths[b] - 1 else torch.zeros(2, 2)
+            assert torch.equal(rev[b, k], want.to(torch.uint8)), (b, k)
+    assert torch.equal(reversed_frames(masks, torch.full((B,), T)), masks[:, :-1].flip(1))
+    g = torch.Generator().manual_seed(6)
+    from torchhand.model import load_model
+    lay = load_model("two_finger").layout
+    tr = _fake_track(B, T - 1, 2, lay.n, g, {})
+    on = reverse_track(tr, lay, lengths)
+    for b in range(B):
+        for t in range(lengths[b] - 1):
+            k = lengths[b] - 2 - t
+            assert torch.equal(on.std[b, t], tr.std[b, k])
+            assert torch.equal(on.mean[b, t, lay.dtheta], -tr.mean[b, k, lay.dtheta])
+    full = reverse_track(tr, lay, torch.full((B,), T))
+    assert torch.equal(full.cov, reverse_track(tr, lay).cov)
+    a = HypothesisSet.from_belief(torch.zeros(B, 4, dtype=F64), torch.eye(4, dtype=F64)
+                                  .expand(B, 4, 4), 2)
+    b_ = a.replace(mean=a.mean + 1)
+    w = where_sequences(torch.tensor([True, False, True]), a, b_)
+    assert torch.equal(w.mean[:, 0, 0], torch.tensor([0.0, 1.0, 0.0], dtype=F64))
+    assert w.mean.data_ptr() != a.mean.data_ptr()
 
 
 def test_offline_tracking_end_to_end(model, clip):
@@ -156,6 +194,20 @@ def test_offline_tracking_end_to_end(model, clip):
     one = tr.track(masks[1:2])
     for name in ("mean", "std", "candidates", "backward"):
         assert torch.equal(getattr(one, name)[0], getattr(out, name)[1]), name
+    # sequences of their own lengths in one batch, padded with another's frames: over its
+    # frames each is what it alone gives (the backward pass starts at its own last frame)
+    padded = masks.clone()
+    padded[1, 4:] = masks[0, 4:]
+    padded[2, 2:] = masks[0, 2:]
+    mixed = tr.track(padded, lengths=[T, 4, 2])
+    for b, n in ((0, T), (1, 4), (2, 2)):
+        alone = tr.track(masks[b:b + 1, :n])
+        for name in ("mean", "std", "candidates", "backward"):
+            assert torch.equal(getattr(mixed, name)[b, :n], getattr(alone, name)[0]), (b, name)
+    with pytest.raises(ValueError, match=r"lengths: expected frame counts in \[1, T = 6\]"):
+        tr.track(masks, lengths=[6, 7, 1])
+    with pytest.raises(ValueError, match=r"lengths: expected \(B,\) = \(3,\) ints"):
+        tr.track(masks, lengths=[6.0, 6.0, 6.0])
     short = tr.track(masks[:, :1])  # one frame: nothing to go back over
     assert short.backward is None and short.mean.shape[1] == 1
     with pytest.raises(ValueError, match="PipelineConfig.offline"):

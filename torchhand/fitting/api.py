@@ -101,7 +101,7 @@ def _batched(t: Tensor | None, spec: str, name: str) -> Tensor | None:
 
 
 def fit(masks=None, keypoints=None, visible=None, *, model: str | HandModel = "two_finger",
-        config: FitConfig | None = None, progress=None) -> FitOutput:
+        config: FitConfig | None = None, progress=None, lengths=None) -> FitOutput:
     """Fit pose and individual shape to B sequences.
 
     Args:
@@ -113,6 +113,9 @@ def fit(masks=None, keypoints=None, visible=None, *, model: str | HandModel = "t
         config: the settings (:class:`torchhand.io.config.FitConfig`); its ``model`` field is
             not used here.
         progress: optional ``(t, T)`` callback after each frame of the mask pipeline.
+        lengths: (B,) each mask sequence's own frame count, the frames after it padding
+            (None: all T). An offline fit's backward pass starts at each one's last frame,
+            so a sequence gives over its frames what it gives alone.
 
     Returns:
         A :class:`FitOutput`. With keypoints the keypoint filter runs (masks are then not
@@ -137,7 +140,7 @@ def fit(masks=None, keypoints=None, visible=None, *, model: str | HandModel = "t
         raise ValueError("config.focal_candidates_px: keypoint input only (the silhouette "
                          "energies do not tell the focal lengths apart); expected focal_px for "
                          "masks")
-    return _fit_masks(m, mk, cfg, progress)
+    return _fit_masks(m, mk, cfg, progress, lengths)
 
 
 def _flags(spawned, rejected, pruned, unobserved, partial) -> Tensor:
@@ -208,9 +211,10 @@ def _fit_keypoints_focal(m: HandModel, kp: Tensor, vis: Tensor, cfg: FitConfig) 
     return out
 
 
-def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress) -> FitOutput:
+def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress, lengths=None
+               ) -> FitOutput:
     tracker = SilhouetteTracker(m, cfg.silhouettes)
-    tr = tracker.track(masks, progress=progress, keep_cov=cfg.save_cov)
+    tr = tracker.track(masks, progress=progress, keep_cov=cfg.save_cov, lengths=lengths)
     n_fingers = len(m.spec.fingers)
     flags = _flags(tr.spawned, tr.rejected, torch.zeros_like(tr.spawned), tr.observed_rows == 0,
                    (tr.observed_rows > 0) & (tr.fingers_seen < n_fingers))

@@ -130,7 +130,8 @@ def _fit_group(seqs: list[Sequence], config: FitConfig, model, progress=None
         kp, vis = _pad_keypoints(seqs)
         out = fit(keypoints=kp, visible=vis, model=model, config=config)
     else:
-        out = fit(masks=_pad_masks(seqs), model=model, config=config, progress=progress)
+        out = fit(masks=_pad_masks(seqs), model=model, config=config, progress=progress,
+                  lengths=[s.T for s in seqs])
     dt = (time.perf_counter() - t0) / len(seqs)
     res = []
     for i, s in enumerate(seqs):
@@ -149,8 +150,8 @@ def fit_chunk(sources: list[SequenceSource], config: FitConfig, progress=None
 
     ``progress``: optional ``(t, T)`` callback per frame of the mask pipeline (a long chunk).
 
-    Keypoint sequences are fitted together, mask sequences together per frame size (and,
-    offline, per length: the backward pass starts at each sequence's last frame); a group
+    Keypoint sequences are fitted together, mask sequences together per frame size (padded
+    to the longest; an offline fit's backward pass starts at each one's own last frame); a group
     whose batched fit raises is fitted one sequence at a time, so one bad sequence fails alone.
     """
     threads = torch.get_num_threads()
@@ -174,11 +175,7 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
             if seq.keypoints is not None and seq.keypoints.shape[1] != K:
                 raise InputError(f"{src.path}: keypoints has {seq.keypoints.shape[1]} per frame; "
                                  f"expected {K} for model {model.name!r}")
-            # an offline mask fit runs backwards from each sequence's last frame: a shorter
-            # sequence padded with blank frames would start it from the padding's end
-            key = (("keypoints",) if seq.keypoints is not None else
-                   ("masks",) + seq.masks.shape[1:]
-                   + ((seq.T,) if config.silhouettes.offline else ()))
+            key = ("keypoints",) if seq.keypoints is not None else ("masks",) + seq.masks.shape[1:]
             groups.setdefault(key, []).append(seq)
         except Exception as e:  # noqa: BLE001 — a sequence that cannot be read fails alone
             results[src.name] = SequenceResult(src.name, str(src.path), error=_one_line(e))
@@ -205,7 +202,7 @@ def _fit_chunk(sources: list[SequenceSource], config: FitConfig, progress
 
 def _with_camera(model, config: FitConfig, key: tuple):
     """``model`` seen through ``config``'s pinhole camera (if it has one) for a group of
-    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W[, T])``). With
+    sequences (``key``: ``("keypoints",)`` or ``("masks", H, W)``). With
     ``focal_candidates_px`` the fit itself tries each camera (keypoints only)."""
     if config.focal_candidates_px:
         if key[0] == "masks":
