@@ -22,7 +22,9 @@ after the refinement, ``coarse.keep`` and ``kept_candidates``, instead of 16 and
 ``track_fps_steps16_B1``, ``track_fps_steps16_B256`` (16 gradient steps on the tracked
 frames instead of 24: what the 8 more cost), ``track_fps_no_halving_B1``,
 ``track_fps_no_halving_B256`` (every refined candidate takes every step,
-``track_refine_halvings = 0``: what the successive halving saves), ``rows``. ``--variants``
+``track_refine_halvings = 0``: what the successive halving saves), ``track_fps_offline_B1``,
+``track_fps_offline_B256`` (``PipelineConfig.offline``, ``torchhand fit``'s default: a
+forward and a backward pass, frames counted once), ``rows``. ``--variants``
 measures only some.
 ``--workers`` runs the feature extraction in worker processes (on 2 cores they compete with
 the coarse stage's threads and gained nothing).
@@ -76,7 +78,7 @@ def measure(model, B: int, frames: int, repeats: int, cfg: PipelineConfig) -> di
 
 
 VARIANTS = ("default", "box_palm", "no_taper", "no_halving", "steps16", "kept8", "no_turns",
-            "no_refine", "compiled")
+            "no_refine", "offline", "compiled")
 
 
 def main(argv=None) -> int:
@@ -111,7 +113,8 @@ def main(argv=None) -> int:
                 "no_halving": dataclasses.replace(cfg, track_refine_halvings=0),
                 "steps16": dataclasses.replace(cfg, track_refine_steps=16),
                 "kept8": kept8, "no_turns": no_turns,
-                "no_refine": dataclasses.replace(no_turns, track_refine_steps=0)}
+                "no_refine": dataclasses.replace(no_turns, track_refine_steps=0),
+                "offline": dataclasses.replace(cfg, offline=True)}
     if not a.no_compiled:
         variants["compiled"] = dataclasses.replace(
             cfg, coarse=dataclasses.replace(cfg.coarse, compiled=True))
