@@ -97,13 +97,11 @@ def reverse_track(track: "SilhouetteTrack", layout: ParameterLayout,
     step 0), the joint velocities of ``mean``, ``candidates`` and ``cov`` flipped in sign."""
     s = _time_sign(layout, track.mean)
     B, T1 = track.mean.shape[:2]
-    if lengths is None:
-        order = lambda v: v.flip(1)  # noqa: E731
-    else:
-        src, _ = _backward_index(lengths.to(track.mean.device), T1 + 1)
-        ar = torch.arange(B, device=src.device)[:, None]
-        order = lambda v: v[ar, src]  # noqa: E731  (the map t <-> L - 2 - t is its own inverse)
-    out = {f.name: order(v) for f in dataclasses.fields(track)
+    dev = track.mean.device
+    L = torch.full((B,), T1 + 1, device=dev) if lengths is None else lengths.to(dev)
+    src, _ = _backward_index(L, T1 + 1)  # the map t <-> L - 2 - t is its own inverse
+    ar = torch.arange(B, device=dev)[:, None]
+    out = {f.name: v[ar, src] for f in dataclasses.fields(track)
            if isinstance(v := getattr(track, f.name), Tensor) and v.dim() >= 2}
     out["mean"] = out["mean"] * s
     out["candidates"] = out["candidates"] * s

@@ -1228,8 +1228,9 @@ class SilhouetteTracker:
             out["cenergy"].append(res.energy)
             out["rows"].append(torch.isfinite(sobs.y).sum(-1))
             out["fingers"].append((sobs.match >= 0).sum(-1))
-            if keep_at is not None:  # each sequence's hypotheses after its own last frame
-                kept = where_sequences(keep_at == t, hs, hs if kept is None else kept)
+            # each sequence's hypotheses after its own last frame (copied only where one ends)
+            if keep_at is not None and (ends := keep_at == t).any():
+                kept = where_sequences(ends, hs, hs if kept is None else kept)
             if progress:
                 progress(t + 1, T)
             if t + 1 < T:
