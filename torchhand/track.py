@@ -933,7 +933,8 @@ class SilhouetteTracker:
         """Track B sequences of T masks.
 
         Args:
-            masks: (B, T, H, W) bool/uint8 silhouettes.
+            masks: (B, T, H, W) silhouettes: bool, 0/1, uint8 grey levels (the hand where
+                > 127) or floats in [0, 1] (where > 0.5).
             progress: optional callable ``(t, T)`` after each frame (with ``offline``, T counts
                 both passes' frames, 2 T - 1).
             initial: a belief to continue from (the hypotheses after the frame before
@@ -951,6 +952,10 @@ class SilhouetteTracker:
         masks = torch.as_tensor(masks)
         B = check_shape(masks, "B T H W", name="masks",
                         hint="B sequences of T binary silhouettes")["B"]
+        # 0/1 once for every stage (grey levels and soft masks: the hand above half); no copy
+        # of a contiguous bool or 0/1 uint8 batch
+        masks = torch.from_numpy(as_mask_batch(masks.reshape(-1, *masks.shape[2:]))
+                                 ).reshape(masks.shape)
         if masks.shape[1] == 0:
             raise ValueError(f"masks: expected at least one frame per sequence, got shape "
                              f"{tuple(masks.shape)} (T = 0)")

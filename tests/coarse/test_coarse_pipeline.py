@@ -988,3 +988,24 @@ def test_successive_halving_is_each_candidate_stepped_alone(model, clip, monkeyp
     torch.testing.assert_close(got.x, want_x.gather(1, order[..., None].expand(-1, -1, model.n)),
                                rtol=0, atol=1e-8)
     assert bool((reach < S).any()) and bool((arg < reach).any())  # cuts and best iterates bite
+
+
+def test_grey_level_and_soft_masks_track_as_their_threshold(model, clip):
+    """Masks with an anti-aliased edge, as uint8 grey levels or floats in [0, 1], are the hand
+    above half at every stage: the track equals that of the thresholded masks bit for bit."""
+    from dataclasses import replace
+
+    _, masks = clip
+    binary = masks[:2, :2].astype(np.uint8)
+    # a grey edge: the binary mask blurred, so boundary pixels take levels on both sides of half
+    grey = np.stack([cv2.GaussianBlur(f * 255, (5, 5), 1.0)
+                     for f in binary.reshape(-1, *binary.shape[2:])]).reshape(binary.shape)
+    assert ((grey > 0) & (grey < 255)).mean() > 0.005
+    want = (grey > 127).astype(np.uint8)
+    cfg = replace(_small_config(), offline=False)
+    ref = SilhouetteTracker(model, cfg).track(torch.from_numpy(want))
+    for form in (grey, grey.astype(np.float32) / 255):
+        got = SilhouetteTracker(model, cfg).track(torch.from_numpy(form))
+        assert torch.equal(got.mean, ref.mean) and torch.equal(got.candidates, ref.candidates)
+    with pytest.raises(ValueError, match=r"masks: expected float values in \[0, 1\]"):
+        SilhouetteTracker(model, cfg).track(torch.from_numpy(grey.astype(np.float32)))

@@ -137,14 +137,35 @@ def test_mask_batch_forms_give_the_same_0_1_array():
     assert not np.shares_memory(as_mask_batch(ref * 255), ref)
 
 
+def test_soft_and_grey_masks_are_the_hand_above_half():
+    """A renderer's anti-aliased mask, as uint8 grey levels 0-255 or as floats in [0, 1], is
+    the hand where it is above half (> 127, > 0.5): its features are those of that threshold,
+    and pure 0/255 masks are what they were."""
+    hi = np.zeros((240, 320), np.uint8)
+    cv2.ellipse(hi, (160, 150), (60, 40), 20, 0, 360, 255, -1, cv2.LINE_AA)
+    cv2.line(hi, (170, 120), (215, 25), 255, 18, cv2.LINE_AA)
+    cv2.line(hi, (140, 125), (110, 30), 255, 16, cv2.LINE_AA)
+    grey = hi[None]
+    assert len(np.unique(grey)) > 10  # anti-aliased: many grey levels on the edge
+    want = (grey > 127).astype(np.uint8)
+    assert np.array_equal(as_mask_batch(grey), want)
+    soft = grey.astype(np.float32) / 255
+    assert np.array_equal(as_mask_batch(soft), (soft > 0.5).astype(np.uint8))
+    assert np.array_equal(as_mask_batch(soft), want)  # k/255 > 0.5 exactly where k > 127
+    assert np.array_equal(as_mask_batch(want * 255), want)
+    _same(extract_features(grey), extract_features(want))
+    _same(extract_features(torch.from_numpy(soft)), extract_features(want))
+
+
 @pytest.mark.parametrize("bad, err, match", [
     (np.zeros((H, W), bool), ShapeError, r"masks: expected \(N, H, W\).*mask\[None\]"),
     (np.zeros((1, 2, H, W), bool), ShapeError, r"masks: expected \(N, H, W\), got \(1, 2"),
     (np.full((1, 8, 8), 2, np.int64), ValueError, r"masks: expected binary values 0/1.*2"),
-    (np.full((1, 8, 8), 0.5, np.float32), ValueError, r"binary values 0/1.*float32.*0\.5"),
-    (np.array([[[0, 1, 255]] * 3], np.uint8), ValueError,
-     r"0/1 \(or 0/255 for uint8\)"),
-    (np.full((1, 8, 8), math.nan), ValueError, "binary values"),
+    (np.full((1, 8, 8), 1.5, np.float32), ValueError, r"float values in \[0, 1\].*float32.*1\.5"),
+    (np.full((1, 8, 8), -0.1), ValueError, r"float values in \[0, 1\].*-0\.1"),
+    (np.array([[[0, 1, 7]] * 3], np.uint8), ValueError,
+     r"0/1 \(or grey levels 0-255 for uint8\).*7"),
+    (np.full((1, 8, 8), math.nan), ValueError, r"float values in \[0, 1\].*nan"),
     ([[0, 1]], TypeError, "masks: expected a NumPy array or torch.Tensor"),
     (np.zeros((1, 8, 8), complex), TypeError, "bool, integer or float"),
 ])

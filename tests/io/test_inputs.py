@@ -129,6 +129,23 @@ def test_npz_masks_and_keypoints_with_visible(tmp_path):
     np.testing.assert_array_equal(load_sequence(tmp_path / "m.npz").masks, masks)
 
 
+def test_npz_soft_and_grey_masks_are_the_hand_above_half(tmp_path):
+    """An anti-aliased mask, saved as uint8 grey levels 0-255 or as floats in [0, 1], is the
+    hand where above half (> 127, > 0.5); floats outside [0, 1] are refused."""
+    grey = np.zeros((2, H, W), np.uint8)
+    for t, cx in enumerate((20, 40)):
+        cv2.circle(grey[t], (cx, 24), 10, 255, -1, cv2.LINE_AA)
+    assert len(np.unique(grey)) > 4
+    want = (grey > 127).astype(np.uint8)
+    np.savez(tmp_path / "g.npz", masks=grey)
+    np.testing.assert_array_equal(load_sequence(tmp_path / "g.npz").masks, want)
+    np.savez(tmp_path / "f.npz", masks=grey.astype(np.float32) / 255)
+    np.testing.assert_array_equal(load_sequence(tmp_path / "f.npz").masks, want)
+    np.savez(tmp_path / "b.npz", masks=grey.astype(np.float64))  # 0-255 floats
+    msg = _error(load_sequence, tmp_path / "b.npz")
+    assert "b.npz" in msg and "outside [0, 1]" in msg and "from 0 to 255" in msg
+
+
 # ---------------------------------------------------------------- data-set folders
 
 

@@ -12,9 +12,12 @@ __all__ = ["as_mask_batch", "clean_mask", "refine_contour"]
 
 
 def as_mask_batch(masks: object) -> np.ndarray:
-    """(N, H, W) bool / integer / float NumPy array or tensor of 0/1 (or 0/255 for uint8)
-    -> (N, H, W) uint8 of 0/1 (C-contiguous; the input's own memory where it is a contiguous
-    bool or 0/1 uint8 array, which the features only read)."""
+    """(N, H, W) NumPy array or tensor -> (N, H, W) uint8 of 0/1 (C-contiguous; the input's
+    own memory where it is a contiguous bool or 0/1 uint8 array, which the features only read).
+
+    Accepted: bool; integers 0/1; uint8 grey levels 0-255 (the hand where > 127: 0/255 masks,
+    also with a renderer's anti-aliased edge); floats in [0, 1] (a soft mask: the hand where
+    > 0.5). Anything else is refused with the values seen."""
     if isinstance(masks, torch.Tensor):
         arr = masks.detach().cpu().numpy()
     elif isinstance(masks, np.ndarray):
@@ -35,16 +38,26 @@ def as_mask_batch(masks: object) -> np.ndarray:
         return np.ascontiguousarray(arr)
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise TypeError(f"masks: expected a bool, integer or float array, got {arr.dtype}.")
-    on = arr == 1
-    if arr.dtype == np.uint8 and not bool(on.any()):
-        on = arr == 255  # OpenCV-style 0/255 masks
-    bad = ~(on | (arr == 0))
+    if arr.dtype == np.uint8 and int(arr.max()) == 255:
+        return np.ascontiguousarray(arr > 127, dtype=np.uint8)  # grey levels: 0/255, edges
+    if np.issubdtype(arr.dtype, np.floating):
+        bad = ~((arr >= 0) & (arr <= 1))  # NaN too
+        if bool(bad.any()):
+            raise ValueError(f"masks: expected float values in [0, 1] (a soft mask: the hand "
+                             f"where > 0.5), got {arr.dtype} values such as "
+                             f"{_some(arr[bad])}.")
+        return np.ascontiguousarray(arr > 0.5, dtype=np.uint8)
+    bad = ~((arr == 0) | (arr == 1))
     if bool(bad.any()):
-        vals = np.unique(arr[bad])[:5]
-        allowed = "0/1 (or 0/255 for uint8)" if arr.dtype == np.uint8 else "0/1"
+        allowed = "0/1 (or grey levels 0-255 for uint8)" if arr.dtype == np.uint8 else "0/1"
         raise ValueError(f"masks: expected binary values {allowed}, got {arr.dtype} values "
-                         f"such as {', '.join(repr(v.item()) for v in vals)}.")
-    return np.ascontiguousarray(on, dtype=np.uint8)
+                         f"such as {_some(arr[bad])}.")
+    return np.ascontiguousarray(arr, dtype=np.uint8)
+
+
+def _some(values: np.ndarray) -> str:
+    """A few of the distinct ``values``, for an error message."""
+    return ", ".join(repr(v.item()) for v in np.unique(values)[:5])
 
 
 def _largest_outline(m: np.ndarray) -> np.ndarray | None:

@@ -105,7 +105,9 @@ def fit(masks=None, keypoints=None, visible=None, *, model: str | HandModel = "t
     """Fit pose and individual shape to B sequences.
 
     Args:
-        masks: (B, T, H, W) or (T, H, W) binary silhouettes, or None.
+        masks: (B, T, H, W) or (T, H, W) silhouettes, or None: bool or 0/1, uint8 grey
+            levels 0-255 (the hand where > 127: also an anti-aliased edge) or floats in
+            [0, 1] (a soft mask: the hand where > 0.5).
         keypoints: (B, T, K, 2) or (T, K, 2) image keypoints (px) in the model's keypoint
             order (``five_finger``: MediaPipe's 21 landmarks), or None. NaN = missing.
         visible: (B, T, K) or (T, K) bool, or None (every finite keypoint).

@@ -318,6 +318,22 @@ def _read_npz(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
             from None
 
 
+def _npz_masks(m: np.ndarray, path: Path) -> np.ndarray:
+    """An archive's masks (T, H, W) -> uint8 {0, 1}: floats in [0, 1] where > 0.5 (a soft
+    mask), uint8 grey levels reaching 255 where > 127 (0/255, with an anti-aliased edge),
+    other integers where > 0."""
+    if np.issubdtype(m.dtype, np.floating):
+        bad = ~((m >= 0) & (m <= 1))  # NaN too
+        if bool(bad.any()):
+            raise InputError(f"{path}: masks has float values outside [0, 1] (expected a "
+                             f"soft mask in [0, 1], got values from {np.nanmin(m):g} to "
+                             f"{np.nanmax(m):g}{', and NaN' if np.isnan(m).any() else ''})")
+        return (m > 0.5).astype(np.uint8)
+    if m.dtype == np.uint8 and int(m.max()) == 255:
+        return (m > 127).astype(np.uint8)
+    return (m > 0).astype(np.uint8)
+
+
 def _shape(a: np.ndarray) -> str:
     return str(tuple(int(n) for n in a.shape))
 
@@ -335,12 +351,14 @@ def _load_npz(path: Path) -> tuple[np.ndarray | None, np.ndarray | None, np.ndar
         m = arr["masks"]
         if m.ndim != 3:
             raise InputError(f"{path}: masks has shape {_shape(m)}; expected (T, H, W)")
-        if not (m.dtype == np.bool_ or np.issubdtype(m.dtype, np.integer)):
-            raise InputError(f"{path}: masks has dtype {m.dtype}; expected bool or integer")
+        if not (m.dtype == np.bool_ or np.issubdtype(m.dtype, np.integer)
+                or np.issubdtype(m.dtype, np.floating)):
+            raise InputError(f"{path}: masks has dtype {m.dtype}; expected bool, integer or "
+                             f"float")
         if min(m.shape) < 1:
             raise InputError(f"{path}: masks has shape {_shape(m)}; expected (T, H, W) with "
                              f"T, H, W >= 1")
-        masks = (m > 0).astype(np.uint8)
+        masks = _npz_masks(m, path)
     if "keypoints" in arr:
         k = arr["keypoints"]
         if k.ndim != 3 or k.shape[2] != 2:
