@@ -143,7 +143,7 @@ def test_npz_soft_and_grey_masks_are_the_hand_above_half(tmp_path):
     np.testing.assert_array_equal(load_sequence(tmp_path / "f.npz").masks, want)
     np.savez(tmp_path / "b.npz", masks=grey.astype(np.float64))  # 0-255 floats
     msg = _error(load_sequence, tmp_path / "b.npz")
-    assert "b.npz" in msg and "outside [0, 1]" in msg and "from 0 to 255" in msg
+    assert "b.npz" in msg and "expected float values in [0, 1]" in msg and "to 255)" in msg
 
 
 # ---------------------------------------------------------------- data-set folders

@@ -43,9 +43,11 @@ def as_mask_batch(masks: object) -> np.ndarray:
     if np.issubdtype(arr.dtype, np.floating):
         bad = ~((arr >= 0) & (arr <= 1))  # NaN too
         if bool(bad.any()):
+            fin = arr[np.isfinite(arr)]
+            span = f" (from {fin.min():g} to {fin.max():g})" if fin.size else ""
             raise ValueError(f"masks: expected float values in [0, 1] (a soft mask: the hand "
                              f"where > 0.5), got {arr.dtype} values such as "
-                             f"{_some(arr[bad])}.")
+                             f"{_some(arr[bad])}{span}.")
         return np.ascontiguousarray(arr > 0.5, dtype=np.uint8)
     bad = ~((arr == 0) | (arr == 1))
     if bool(bad.any()):

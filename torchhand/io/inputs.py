@@ -20,6 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..features.cleanup import as_mask_batch
+
 __all__ = ["VIDEO_SUFFIXES", "InputError", "Sequence", "SequenceSource", "discover",
            "load_sequence"]
 
@@ -319,19 +321,16 @@ def _read_npz(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
 
 
 def _npz_masks(m: np.ndarray, path: Path) -> np.ndarray:
-    """An archive's masks (T, H, W) -> uint8 {0, 1}: floats in [0, 1] where > 0.5 (a soft
-    mask), uint8 grey levels reaching 255 where > 127 (0/255, with an anti-aliased edge),
-    other integers where > 0."""
-    if np.issubdtype(m.dtype, np.floating):
-        bad = ~((m >= 0) & (m <= 1))  # NaN too
-        if bool(bad.any()):
-            raise InputError(f"{path}: masks has float values outside [0, 1] (expected a "
-                             f"soft mask in [0, 1], got values from {np.nanmin(m):g} to "
-                             f"{np.nanmax(m):g}{', and NaN' if np.isnan(m).any() else ''})")
-        return (m > 0.5).astype(np.uint8)
-    if m.dtype == np.uint8 and int(m.max()) == 255:
-        return (m > 127).astype(np.uint8)
-    return (m > 0).astype(np.uint8)
+    """An archive's masks (T, H, W) -> uint8 {0, 1}: integers where > 0 (labels: any one is
+    the hand), except uint8 grey levels reaching 255, which, like bool and floats in [0, 1],
+    are read as the Python API reads them (:func:`~torchhand.features.cleanup.as_mask_batch`:
+    > 127, > 0.5)."""
+    if np.issubdtype(m.dtype, np.integer) and not (m.dtype == np.uint8 and int(m.max()) == 255):
+        return (m > 0).astype(np.uint8)
+    try:
+        return as_mask_batch(m)
+    except ValueError as e:
+        raise InputError(f"{path}: {e}") from None
 
 
 def _shape(a: np.ndarray) -> str:
