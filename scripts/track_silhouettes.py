@@ -5,6 +5,7 @@
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]
          [--focal-px 250 [--known-camera]]] [--ellipsoids [--thickness 1]]
         [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K] [--plot PNG]
+        [--offline] [--set pipeline.FIELD=VALUE ...]
 
 Writes ``{"two_finger": {"r13_35": {...}, "r13_40": {...}}, "five_finger": {...}}`` with
 ``joint_rmse_deg`` (frames 20..T), ``r13_abs_err_median_px`` and ``r13_coverage_2sigma`` (last
@@ -30,6 +31,7 @@ import torch
 
 from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
                                                run_silhouette_experiment)
+from torchhand.io.config import with_overrides
 from torchhand.plots import plot_calibration
 from torchhand.track import PipelineConfig
 from torchhand.synth import EllipsoidHand, TaperedHand
@@ -92,6 +94,10 @@ def main(argv=None) -> int:
     ap.add_argument("--offline", action="store_true",
                     help="fit offline: a forward and a backward pass, combined "
                          "(PipelineConfig.offline; twice the time)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a field of the experiment, after the options above, e.g. "
+                         "--set pipeline.track_palm_turns=16 --set pipeline.coarse.keep=8 "
+                         "(repeatable; the fields of configs/experiments/silhouettes.yaml)")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
@@ -118,7 +124,8 @@ def main(argv=None) -> int:
                                    pipeline=PipelineConfig(offline=a.offline),
                                    hidden_frames=min(SilhouetteExperiment.hidden_frames,
                                                      a.frames))
-    except ValueError as err:
+        exp = with_overrides(exp, a.set)
+    except ValueError as err:  # a ConfigError too
         ap.error(str(err))
 
     def progress(msg: str):

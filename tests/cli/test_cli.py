@@ -356,3 +356,28 @@ def test_bench_track_names_an_unknown_variant():
                         "--variants", "default", "nope"], capture_output=True, text=True)
     assert r.returncode == 2
     assert "--variants: unknown nope" in r.stderr and "steps16" in r.stderr
+
+
+def test_track_silhouettes_set_overrides_the_experiment(tmp_path):
+    """``scripts/track_silhouettes.py --set`` changes the experiment's fields after its
+    options (the resolved settings in the JSON say so), and a misspelt field is refused
+    before any work, with the field named."""
+    script = Path(__file__).resolve().parents[2] / "scripts" / "track_silhouettes.py"
+    r = subprocess.run([sys.executable, str(script), "--json", "unused.json",
+                        "--set", "pipeline.track_palm_turn=4"], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "pipeline.track_palm_turn: unknown field" in r.stderr, r.stderr
+    out = tmp_path / "m.json"
+    small = ["pipeline.coarse.init_candidates=192", "pipeline.coarse.keep=4",
+             "pipeline.coarse.refine_steps=1", "pipeline.init_block_draws=8",
+             "pipeline.init_starts=2", "pipeline.init_palm_turns=0", "pipeline.kept_candidates=6",
+             "pipeline.track_refine_steps=2", "pipeline.track_palm_turns=2"]
+    r = subprocess.run([sys.executable, str(script), "--json", str(out), "--models",
+                        "two_finger", "--seeds", "1", "--frames", "2", "--threads", "1",
+                        "--quiet", *[a for kv in small for a in ("--set", kv)]],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(out.read_text())
+    assert got["settings"]["pipeline"]["track_palm_turns"] == 2
+    assert got["settings"]["pipeline"]["coarse"]["keep"] == 4
+    assert got["settings"]["seeds"] == 1 and set(got["two_finger"]) == {"r13_35", "r13_40"}

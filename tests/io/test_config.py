@@ -22,6 +22,7 @@ from torchhand.io.config import (
     load_config,
     load_experiment,
     parse_override,
+    with_overrides,
 )
 from torchhand.synth import Motion
 from torchhand.track import PipelineConfig
@@ -210,6 +211,25 @@ def test_load_experiment_overrides_nested_fields():
         load_experiment(None, PaperExperiment, {"frames": 5})
     exp = load_experiment(None, SilhouetteExperiment, {"models": ["five_finger"]})
     assert exp.models == ("five_finger",)
+
+
+def test_with_overrides_applies_to_a_given_config_and_checks_alike():
+    """Overrides on top of a config built elsewhere (a script's options): the fields named
+    change, every other field keeps the given config's value (not the default), and a bad
+    field or value is refused as in a file."""
+    base = SilhouetteExperiment(seeds=7, pipeline=PipelineConfig(offline=True))
+    exp = with_overrides(base, ["pipeline.track_palm_turns=16", "pipeline.coarse.keep=8"])
+    assert exp.seeds == 7 and exp.pipeline.offline
+    assert exp.pipeline.track_palm_turns == 16 and exp.pipeline.coarse.keep == 8
+    assert exp.pipeline.coarse.candidates == base.pipeline.coarse.candidates
+    assert with_overrides(base, []) is base
+    with pytest.raises(ConfigError, match=r"^override: pipeline.track_palm_turn: unknown field; "
+                                          r"did you mean 'track_palm_turns'"):
+        with_overrides(base, ["pipeline.track_palm_turn=16"])
+    with pytest.raises(ConfigError, match=r"^override: pipeline.track_palm_turns"):
+        with_overrides(base, {"pipeline.track_palm_turns": -1})
+    with pytest.raises(TypeError, match="with_overrides: cfg: expected a settings dataclass"):
+        with_overrides(SilhouetteExperiment, ["seeds=3"])
 
 
 _SHIPPED = {

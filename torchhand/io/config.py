@@ -43,7 +43,7 @@ from ..track import PipelineConfig
 from ..tracker import TrackerConfig
 
 __all__ = ["ConfigError", "FitConfig", "builtin_config", "config_hash", "config_to_dict",
-           "dump_config", "load_config", "load_experiment", "parse_override"]
+           "dump_config", "load_config", "load_experiment", "parse_override", "with_overrides"]
 
 T = TypeVar("T")
 OVERRIDE = "override"  # the "file" named by errors in overrides
@@ -164,6 +164,20 @@ def load_experiment(path: str | Path | None, cls: type[T],
     return _load(cls, path, overrides)
 
 
+def with_overrides(cfg: T, overrides: Mapping[str, Any] | Iterable[str]) -> T:
+    """``cfg`` (a settings dataclass) with ``overrides`` applied as :func:`load_config`
+    applies them (dotted field paths → values, or ``"KEY=VALUE"`` strings), checked alike.
+    Raises :class:`ConfigError`."""
+    cls = type(cfg)
+    if not is_dataclass(cfg) or isinstance(cfg, type):
+        raise TypeError(f"with_overrides: cfg: expected a settings dataclass, got {cls!r}")
+    if not overrides:
+        return cfg
+    data = _nest(overrides)
+    _check_keys(cls, data, "", OVERRIDE)
+    return _build(cls, data, cfg, "", OVERRIDE)
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """``"keypoints.hypotheses=4"`` → ``("keypoints.hypotheses", 4)``; the value is read as
     YAML (``true``, ``0.5``, ``[1, 2]``, ``null``; anything else stays a string)."""
@@ -258,13 +272,9 @@ def _load(cls: type[T], path, overrides) -> T:
                               f"got {type(data).__name__}")
         _check_keys(cls, data, "", src)
         cfg = _build(cls, data, cfg, "", src)
-    if overrides:
-        # all at once: two settings checked against each other (coarse.keep <= candidates)
-        # may have to change together
-        data = _nest(overrides)
-        _check_keys(cls, data, "", OVERRIDE)
-        cfg = _build(cls, data, cfg, "", OVERRIDE)
-    return cfg
+    # all at once: two settings checked against each other (coarse.keep <= candidates) may
+    # have to change together
+    return with_overrides(cfg, overrides) if overrides else cfg
 
 
 def _resolve(path: str | Path) -> Path:
