@@ -321,15 +321,14 @@ def _read_npz(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
 
 
 def _npz_masks(m: np.ndarray, path: Path) -> np.ndarray:
-    """An archive's masks (T, H, W) -> uint8 {0, 1}: integers where > 0 (labels: any one is
-    the hand), except uint8 grey levels reaching 255, which, like bool and floats in [0, 1],
-    are read as the Python API reads them (:func:`~torchhand.features.cleanup.as_mask_batch`:
-    > 127, > 0.5)."""
-    if np.issubdtype(m.dtype, np.integer) and not (m.dtype == np.uint8 and int(m.max()) == 255):
-        return (m > 0).astype(np.uint8)
+    """An archive's masks (T, H, W) -> uint8 {0, 1}, read as the Python API reads them
+    (:func:`~torchhand.features.cleanup.as_mask_batch`: bool, 0/1, uint8 grey levels > 127,
+    floats in [0, 1] > 0.5); other integers where > 0 (labels: any one is the hand)."""
     try:
         return as_mask_batch(m)
     except ValueError as e:
+        if np.issubdtype(m.dtype, np.integer):
+            return (m > 0).astype(np.uint8)
         raise InputError(f"{path}: {e}") from None
 
 
