@@ -3,7 +3,7 @@
 
     python scripts/track_silhouettes.py --json OUT.json [--seeds 100] [--frames 55]
         [--models two_finger five_finger] [--tapered [--taper 0.4] [--forearm 3] [--thickness 1]
-         [--focal-px 250 [--known-camera]]] [--ellipsoids [--thickness 1]]
+         [--focal-px 250 [--known-camera]]] [--ellipsoids [--thickness 1]] [--organic]
         [--image-scale R] [--yaw DEG] [--motion-speed V] [--quarter-turns K] [--plot PNG]
         [--offline] [--set pipeline.FIELD=VALUE ...]
 
@@ -34,7 +34,7 @@ from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
 from torchhand.io.config import with_overrides
 from torchhand.plots import plot_calibration
 from torchhand.track import PipelineConfig
-from torchhand.synth import EllipsoidHand, TaperedHand
+from torchhand.synth import EllipsoidHand, OrganicHand, TaperedHand
 
 TARGETS = {"joint_rmse_deg": ("<=", 8.0), "r13_abs_err_median_px": ("<=", 3.0),
            "candidate_recall": (">=", 0.95)}
@@ -63,6 +63,10 @@ def main(argv=None) -> int:
                     help="render another hand the model's primitives do not match: spheroid "
                          "links, a superellipsoid palm, a blurred edge and specks "
                          "(torchhand.synth.ellipsoids)")
+    ap.add_argument("--organic", action="store_true",
+                    help="render a third hand, drawn as skin would be: swept-sphere fingers "
+                         "with knuckles and a narrowing tip, webbing between them, a "
+                         "trapezoid palm and a wrist stub (torchhand.synth.organic)")
     ap.add_argument("--taper", type=float, default=0.4,
                     help="with --tapered: finger radius change from base to tip (%(default)s)")
     ap.add_argument("--forearm", type=float, default=0.0,
@@ -102,8 +106,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.seeds < 1 or a.frames < 2:
         ap.error(f"--seeds and --frames must be >= 1 and >= 2, got {a.seeds}, {a.frames}")
-    if a.tapered and a.ellipsoids:
-        ap.error("--tapered and --ellipsoids are two looks: pick one")
+    if a.tapered + a.ellipsoids + a.organic > 1:
+        ap.error("--tapered, --ellipsoids and --organic are looks: pick one")
     if not a.tapered and (a.forearm or a.taper != 0.4 or a.focal_px):
         ap.error("--taper, --forearm and --focal-px need --tapered")
     if not (a.tapered or a.ellipsoids) and a.thickness != 1:
@@ -111,7 +115,8 @@ def main(argv=None) -> int:
     try:
         look = (TaperedHand(taper=a.taper, forearm=a.forearm, thickness=a.thickness,
                             focal_px=a.focal_px) if a.tapered
-                else EllipsoidHand(thickness=a.thickness) if a.ellipsoids else None)
+                else EllipsoidHand(thickness=a.thickness) if a.ellipsoids
+                else OrganicHand() if a.organic else None)
     except ValueError as err:
         ap.error(str(err))
     torch.set_num_threads(a.threads)

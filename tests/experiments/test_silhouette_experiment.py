@@ -129,7 +129,8 @@ def test_the_look_picks_the_renderer(monkeypatch):
     import pytest
 
     from torchhand.experiments import silhouettes as S
-    from torchhand.synth import EllipsoidHand, TaperedHand, render_ellipsoid_masks
+    from torchhand.synth import (EllipsoidHand, OrganicHand, TaperedHand,
+                                 render_ellipsoid_masks, render_organic_masks)
 
     seen = _record_masks(monkeypatch)
     exp = SilhouetteExperiment(seeds=1, frames=2, hidden_frames=0, models=("two_finger",),
@@ -147,6 +148,15 @@ def test_the_look_picks_the_renderer(monkeypatch):
     assert all(np.isfinite(m["joint_rmse_deg"]) for m in res["two_finger"].values())
     with pytest.raises(TypeError, match="look"):
         SilhouetteExperiment(look="ellipsoids")
+    # the organic hand (torchhand.synth.organic) through its renderer too
+    seen.clear()
+    exp = replace(exp, look=OrganicHand())
+    res = run_silhouette_experiment(exp)
+    want = render_organic_masks(model, x, 240, 320, seed=exp.seed + 2,
+                                hide=np.full((2, 2), -1), look=exp.look)
+    assert np.array_equal(seen[0], want) and not np.array_equal(want, render_ellipsoid_masks(
+        model, x, 240, 320, seed=exp.seed + 2, hide=np.full((2, 2), -1)))
+    assert res["settings"]["look_kind"] == "OrganicHand"
     with pytest.raises(ValueError, match="known_camera"):
         SilhouetteExperiment(look=TaperedHand(), known_camera=True)
 

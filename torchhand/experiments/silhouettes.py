@@ -6,7 +6,8 @@ rasteriser the tracker uses), with ragged ±1 px edges and a few frames per sequ
 finger is hidden. The tracker starts from the model file's rough shape and no pose. With
 ``look`` the masks show a hand the model's primitives do not match (tapered fingers, a rounded
 palm, a forearm: :mod:`torchhand.synth.tapered`; spheroid links, a superellipsoid palm, a
-blurred edge and specks: :mod:`torchhand.synth.ellipsoids`).
+blurred edge and specks: :mod:`torchhand.synth.ellipsoids`; swept-sphere fingers with
+knuckles, webbing between them, a trapezoid palm and a wrist: :mod:`torchhand.synth.organic`).
 
 View: the palm is turned ``yaw_deg`` about the finger direction (a three-quarter view). Facing
 the camera squarely, finger flexion happens purely in depth and a silhouette shows it only by
@@ -56,14 +57,19 @@ from ..core import wrap_angle
 from ..model.camera import camera_for
 from ..model.hand import load_model
 from ..model.symmetry import mirror_symmetry
-from ..synth import (EllipsoidHand, Motion, TaperedHand, pick_occlusions, render_ellipsoid_masks,
-                     render_masks, render_tapered_masks, synthesize_motion)
+from ..synth import (EllipsoidHand, Motion, OrganicHand, TaperedHand, pick_occlusions,
+                     render_ellipsoid_masks, render_masks, render_organic_masks,
+                     render_tapered_masks, synthesize_motion)
 from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
 
 __all__ = ["COVERAGE_K", "SilhouetteExperiment", "experiment_motion",
            "run_silhouette_experiment", "users_for"]
+
+# the looks the masks may show instead of the model's primitives, and their renderers
+_LOOKS = {TaperedHand: render_tapered_masks, EllipsoidHand: render_ellipsoid_masks,
+          OrganicHand: render_organic_masks}
 
 
 def users_for(model) -> dict[str, tuple[float, ...]]:
@@ -102,12 +108,15 @@ class SilhouetteExperiment:
     0-90°): the fingers stay visible, except in the ``hidden_frames`` where one is hidden.
     1 sweeps limit to limit, which curls the fingers onto the palm half the time."""
     seed: int = 0
-    look: TaperedHand | EllipsoidHand | None = None
+    look: TaperedHand | EllipsoidHand | OrganicHand | None = None
     """None: the primary renderer (the model's own primitives, filled by OpenCV); a
     :class:`~torchhand.synth.TaperedHand`: tapered fingers, a rounded palm and optionally a
     forearm (:func:`~torchhand.synth.render_tapered_masks`); an
     :class:`~torchhand.synth.EllipsoidHand`: spheroid links, a superellipsoid palm, a blurred
-    edge and specks (:func:`~torchhand.synth.render_ellipsoid_masks`). Both are hands the
+    edge and specks (:func:`~torchhand.synth.render_ellipsoid_masks`); an
+    :class:`~torchhand.synth.OrganicHand`: swept-sphere fingers with knuckles and webbing, a
+    trapezoid palm, a wrist stub (:func:`~torchhand.synth.render_organic_masks`, a renderer
+    written without reading the others or the tracker). All three are hands the
     tracker's primitives do not match."""
     known_camera: bool = False
     """with a ``look`` seen through a pinhole (``focal_px``), track with that camera
@@ -128,9 +137,9 @@ class SilhouetteExperiment:
         if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= self.frames:
             raise ValueError(f"SilhouetteExperiment.hidden_frames: expected an int in 0..frames "
                              f"= 0..{self.frames}, got {h!r}")
-        if self.look is not None and not isinstance(self.look, (TaperedHand, EllipsoidHand)):
-            raise TypeError(f"SilhouetteExperiment.look: expected None, a TaperedHand or an "
-                            f"EllipsoidHand, got {type(self.look).__name__}")
+        if self.look is not None and not isinstance(self.look, tuple(_LOOKS)):
+            raise TypeError(f"SilhouetteExperiment.look: expected None, a TaperedHand, an "
+                            f"EllipsoidHand or an OrganicHand, got {type(self.look).__name__}")
         if self.known_camera and not getattr(self.look, "focal_px", 0):
             raise ValueError("SilhouetteExperiment.known_camera: needs a look seen through a "
                              "pinhole camera (TaperedHand(focal_px=...)), got look="
@@ -251,8 +260,7 @@ def run_silhouette_experiment(exp: SilhouetteExperiment = SilhouetteExperiment()
         if exp.look is None:
             masks = render_masks(model, x, H, W, seed=exp.seed + 2, hide=hide)
         else:
-            draw = (render_ellipsoid_masks if isinstance(exp.look, EllipsoidHand)
-                    else render_tapered_masks)
+            draw = _LOOKS[type(exp.look)]
             masks = draw(model, x, H, W, seed=exp.seed + 2, hide=hide, look=exp.look)
         if exp.quarter_turns % 4:
             masks = np.ascontiguousarray(np.rot90(masks, exp.quarter_turns, axes=(-2, -1)))
