@@ -192,8 +192,9 @@ class PipelineConfig:
     its energy is lower than the tracked one's by this."""
     cut_forearm: bool = True
     """where the features see a forearm (the silhouette runs on past a narrowing and out of
-    the image), its pixels beyond the wrist are cleared before the coarse match and the
-    outline update (:func:`~torchhand.features.cut_forearm`): the model ends at the wrist."""
+    the image, or past a neck narrower than the palm and ends: an arm cut short), its pixels
+    beyond the wrist are cleared before the coarse match and the outline update
+    (:func:`~torchhand.features.cut_forearm`): the model ends at the wrist."""
     track_refine_steps: int = 24
     """tracked frames: Adam steps of the coarse energy on the kept candidates after the
     search (0: none; the first frame has ``coarse.refine_steps``). Random draws seldom land

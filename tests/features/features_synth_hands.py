@@ -34,6 +34,7 @@ class Hand:
     wrist: tuple[float, float] = (160.0, 220.0)
     angle_deg: float = 0.0
     forearm_w: float = 0.0  # > 0: a forearm of this width from the wrist to far off-image
+    forearm_len: float = 1000.0  # ... or ending this far below the wrist (an arm cut short)
     shape: tuple[int, int] = (240, 320)
     truth: dict = field(default_factory=dict)
 
@@ -102,7 +103,7 @@ def draw(hand: Hand) -> np.ndarray:
             m |= _seg_dist(px, py, a, b) <= 0.5 * f.thickness
     if hand.forearm_w > 0:
         hw = 0.5 * hand.forearm_w
-        far = 1000.0
+        far = hand.forearm_len
         quad = [hand.to_img(-hw, 1.0), hand.to_img(hw, 1.0), hand.to_img(hw, -far),
                 hand.to_img(-hw, -far)]
         m |= _inside_convex(px, py, quad)
@@ -121,8 +122,8 @@ def draw_cv2(hand: Hand) -> np.ndarray:
     cv2.fillPoly(img, [np.round(hand.palm_corners() * k).astype(np.int32)], 1, cv2.LINE_8, S)
     if hand.forearm_w > 0:
         hw = 0.5 * hand.forearm_w
-        quad = np.array([hand.to_img(-hw, 1.0), hand.to_img(hw, 1.0), hand.to_img(hw, -1000.0),
-                         hand.to_img(-hw, -1000.0)])
+        quad = np.array([hand.to_img(-hw, 1.0), hand.to_img(hw, 1.0),
+                         hand.to_img(hw, -hand.forearm_len), hand.to_img(-hw, -hand.forearm_len)])
         cv2.fillConvexPoly(img, np.round(quad * k).astype(np.int32), 1, cv2.LINE_8, S)
     for f in hand.fingers:
         pts, dirs = hand.joints(f)

@@ -64,3 +64,50 @@ def test_margin_keeps_a_strip_and_bad_features_are_refused(arm_and_hand):
         cut_forearm(arm[:2], f)
     blank = torch.zeros(2, H, W, dtype=torch.uint8)
     np.testing.assert_array_equal(cut_forearm(blank, extract_features(blank)).numpy(), 0)
+
+
+@pytest.mark.parametrize("angle", [0.0, 20.0, -30.0])
+def test_an_arm_cut_short_is_cut_at_its_neck(angle):
+    """A forearm that ends in the image (a sleeve, a crop, a wrist stub), narrower than the
+    palm: the wrist is where it joins the palm, not where it ends, and the stub is cut off.
+    Drawn exactly (tests/features/features_synth_hands), palm 64 wide, arm 40 wide, 45 long."""
+    from tests.features.features_synth_hands import centred_wrist, draw, two_finger
+
+    # a taller image, so that the stub ends inside it
+    # the hand spans 45 px below its wrist to 190 above: its middle 72.5 above the wrist
+    where = dict(shape=(300, 320), wrist=centred_wrist(angle, 145.0, centre=(160.0, 150.0)))
+    hand = two_finger(angle, forearm_w=40.0, forearm_len=45.0, **where)
+    assert not draw(hand)[[0, -1]].any() and not draw(hand)[:, [0, -1]].any()
+    m = torch.from_numpy(draw(hand).astype(np.uint8))[None]
+    f = extract_features(m)
+    assert f.forearm[0] and f.wrist_valid[0]
+    assert np.linalg.norm(f.wrist[0].numpy() - hand.to_img(0.0, 0.0)) <= 3.0
+    plain = two_finger(angle, **where)  # the same hand without the stub
+    cut = cut_forearm(m, f)[0].bool().numpy()
+    want = draw(plain)
+    w, _, u = hand.frame()
+    iy, ix = np.nonzero(cut & ~want)  # what the cut kept of the stub: a strip at the wrist
+    assert ((np.stack([ix, iy], 1) - w) @ u > -3.5).all()
+    assert (cut & ~want).sum() < 0.15 * (m[0].bool().numpy() & ~want).sum()
+    assert (want & ~cut).sum() < 0.01 * want.sum()  # the hand stayed
+    fp = extract_features(torch.from_numpy(want.astype(np.uint8))[None])
+    assert not fp.forearm[0]  # without the stub: the palm's end, no arm
+    # the palm's sides as without the stub: their angles within 0.01 rad, offsets 0.5 px
+    np.testing.assert_allclose(f.palm_lines[0, :, 0].numpy(), fp.palm_lines[0, :, 0].numpy(),
+                               atol=0.01)
+    np.testing.assert_allclose(f.palm_lines[0, :, 1].numpy(), fp.palm_lines[0, :, 1].numpy(),
+                               atol=0.5)
+
+
+def test_a_palm_narrowing_to_its_end_is_not_an_arm():
+    """The palm's own end narrows on toward the wrist (rounded corners, a trapezoid, a
+    superellipsoid seen edge-on): no neck, no arm, on three foreign looks' masks."""
+    from torchhand.synth import (OrganicHand, render_ellipsoid_masks, render_organic_masks)
+
+    m, x = experiment_states("r13_35", B=4, T=55, seed=2, every=3)
+    for masks in (render_tapered_masks(m, x, H, W, seed=0),
+                  render_ellipsoid_masks(m, x, H, W, seed=0),
+                  render_organic_masks(m, x, H, W, seed=0, look=OrganicHand(wrist_length=0.0))):
+        f = extract_features(torch.from_numpy(masks.reshape(-1, H, W)))
+        assert f.wrist_valid.float().mean() > 0.8
+        assert not f.forearm.any()

@@ -1,10 +1,11 @@
 """A forearm is not part of the hand model: cut it off the silhouette at the wrist.
 
 A hand model ends at the wrist, a real silhouette often goes on along the arm and out of the
-image. Left in, the arm's pixels are silhouette that no pose of the model explains (every
-candidate's overlap suffers, and the palm is pulled toward the arm). Where the features saw a
-forearm, the pixels beyond the line across the hand's direction through the wrist are cleared,
-so the wrist becomes the silhouette's end, as for a hand without one.
+image, or for a stretch before a sleeve or a crop ends it. Left in, the arm's pixels are
+silhouette that no pose of the model explains (every candidate's overlap suffers, and the palm
+is pulled toward the arm). Where the features saw a forearm, the pixels beyond the line across
+the hand's direction through the wrist are cleared, so the wrist becomes the silhouette's end,
+as for a hand without one.
 """
 
 from __future__ import annotations

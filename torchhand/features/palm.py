@@ -87,14 +87,29 @@ def _run_extent(on: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+NECK_NARROWING = 0.12
+"""a neck is this much narrower than the palm's inscribed circle (a fraction of its
+diameter)."""
+NECK_RUN = 0.5
+"""and stays that narrow for this many palm radii (a palm's rounded end does not)."""
+
+
 def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarray
                ) -> tuple[np.ndarray, float, bool]:
-    """Wrist point, confidence and whether the silhouette reaches the image border there.
+    """Wrist point, confidence and whether an arm goes on past it.
 
     Walks from the palm centre against ``u`` (the wrist → fingers direction), measuring the
     silhouette's cross-section across u. A cross-section that narrows and widens again (or runs
     to the border) is a wrist joining a forearm: its narrowest place (nearest the palm) is the
-    wrist. Otherwise the silhouette's end opposite the fingers is.
+    wrist. So is a neck: a cross-section more than ``NECK_NARROWING`` under the diameter of the
+    palm's inscribed circle that stays as narrow for ``NECK_RUN`` palm radii before the
+    silhouette ends in the image (an arm cut short). Otherwise the silhouette's end opposite
+    the fingers is.
+
+    Returns:
+        ``(wrist (2,), confidence, arm)``: ``arm`` is True where the silhouette reaches the
+        image border past the wrist or goes on past a neck (the pixels beyond the wrist are
+        then an arm's, :func:`~torchhand.features.cut_forearm`).
     """
     v = np.array([u[1], -u[0]])
     T = int(2.5 * radius) + 3
@@ -129,6 +144,17 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
         widens = len(later) > 0 and width[later].max() > width[k] * 1.08
         if narrowing > 0.08 and (widens or open_end):
             return mid[k], ramp(narrowing, 0.05, 0.2), reaches_border
+        # a neck: narrower than the palm's inscribed circle and as narrow for a while before
+        # the silhouette ends in the image, an arm cut short (a sleeve, a crop, a wrist
+        # stub). The palm's own end (a trapezoid, rounded corners) narrows on toward its end
+        # instead, and the palm below a thumb is narrower than the chord across the thumb's
+        # base but not than the circle that fits in the palm
+        neck = 1.0 - width[k] / (2.0 * radius)
+        if neck > NECK_NARROWING:
+            tol = max(2.5, 0.05 * w_palm)
+            off = np.flatnonzero(np.abs(width[k:b] - width[k]) > tol)
+            if (int(off[0]) if len(off) else b - k) >= max(4.0, NECK_RUN * radius):
+                return mid[k], ramp(neck, NECK_NARROWING, 0.25), True
     if open_end:
         ok = np.flatnonzero(~clipped)
         return mid[ok[-1] if len(ok) else n - 1], 0.3, reaches_border

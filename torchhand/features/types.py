@@ -94,8 +94,10 @@ class HandFeatures:
         palm_lines: (N, 2, 2) (α, ρ) of the palm's left and right sides, directed
             wrist → fingers; palm_lines_valid (N, 2); palm_lines_confidence (N, 2).
         wrist: (N, 2) point; wrist_valid (N,); wrist_confidence (N,).
-        forearm: (N,) bool, the silhouette leaves the image border on the wrist side
-            (an arm), so the wrist is a narrowest cross-section, not the palm's end.
+        forearm: (N,) bool, the silhouette leaves the image border on the wrist side, or
+            goes on past a neck narrower than the palm before it ends (an arm, or one cut
+            short by a sleeve or a crop), so the wrist is a narrowest cross-section, not the
+            silhouette's end (:func:`~torchhand.features.palm.find_wrist`).
         masks: (N, H, W) bool, the cleaned silhouettes.
         contours: per image, the cleaned outer contour as a (K, 2) float array (x, y), in
             OpenCV's order; (0, 2) for a blank mask. Not batched.
