@@ -91,7 +91,8 @@ NECK_NARROWING = 0.12
 """a neck is this much narrower than the palm's inscribed circle (a fraction of its
 diameter)."""
 NECK_RUN = 0.5
-"""and stays that narrow for this many palm radii (a palm's rounded end does not)."""
+"""and stays that narrow for this many palm radii, and 10 px at least (a palm's rounded end
+does not)."""
 
 
 def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarray
@@ -102,7 +103,7 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
     silhouette's cross-section across u. A cross-section that narrows and widens again (or runs
     to the border) is a wrist joining a forearm: its narrowest place (nearest the palm) is the
     wrist. So is a neck: a cross-section more than ``NECK_NARROWING`` under the diameter of the
-    palm's inscribed circle that stays as narrow for ``NECK_RUN`` palm radii before the
+    palm's inscribed circle that stays as narrow for ``NECK_RUN`` palm radii (and 10 px) before the
     silhouette ends in the image (an arm cut short). Otherwise the silhouette's end opposite
     the fingers is.
 
@@ -153,7 +154,9 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
         if neck > NECK_NARROWING:
             tol = max(2.5, 0.05 * w_palm)
             off = np.flatnonzero(np.abs(width[k:b] - width[k]) > tol)
-            if (int(off[0]) if len(off) else b - k) >= max(4.0, NECK_RUN * radius):
+            # and 10 px at least: an edge-on palm's small radius would let its slowly
+            # narrowing end pass
+            if (int(off[0]) if len(off) else b - k) >= max(10.0, NECK_RUN * radius):
                 return mid[k], ramp(neck, NECK_NARROWING, 0.25), True
     if open_end:
         ok = np.flatnonzero(~clipped)
