@@ -77,8 +77,9 @@ def test_an_arm_cut_short_is_cut_at_its_neck(angle):
     # the hand spans 45 px below its wrist to 190 above: its middle 72.5 above the wrist
     where = dict(shape=(300, 320), wrist=centred_wrist(angle, 145.0, centre=(160.0, 150.0)))
     hand = two_finger(angle, forearm_w=40.0, forearm_len=45.0, **where)
-    assert not draw(hand)[[0, -1]].any() and not draw(hand)[:, [0, -1]].any()
-    m = torch.from_numpy(draw(hand).astype(np.uint8))[None]
+    drawn = draw(hand)
+    assert not drawn[[0, -1]].any() and not drawn[:, [0, -1]].any()
+    m = torch.from_numpy(drawn.astype(np.uint8))[None]
     f = extract_features(m)
     assert f.forearm[0] and f.wrist_valid[0]
     assert np.linalg.norm(f.wrist[0].numpy() - hand.to_img(0.0, 0.0)) <= 3.0
@@ -88,7 +89,7 @@ def test_an_arm_cut_short_is_cut_at_its_neck(angle):
     w, _, u = hand.frame()
     iy, ix = np.nonzero(cut & ~want)  # what the cut kept of the stub: a strip at the wrist
     assert ((np.stack([ix, iy], 1) - w) @ u > -3.5).all()
-    assert (cut & ~want).sum() < 0.15 * (m[0].bool().numpy() & ~want).sum()
+    assert (cut & ~want).sum() < 0.15 * (drawn & ~want).sum()
     assert (want & ~cut).sum() < 0.01 * want.sum()  # the hand stayed
     fp = extract_features(torch.from_numpy(want.astype(np.uint8))[None])
     assert not fp.forearm[0]  # without the stub: the palm's end, no arm

@@ -137,7 +137,7 @@ class SilhouetteExperiment:
         if isinstance(h, bool) or not isinstance(h, int) or not 0 <= h <= self.frames:
             raise ValueError(f"SilhouetteExperiment.hidden_frames: expected an int in 0..frames "
                              f"= 0..{self.frames}, got {h!r}")
-        if self.look is not None and not isinstance(self.look, tuple(_LOOKS)):
+        if self.look is not None and type(self.look) not in _LOOKS:  # one renderer per kind
             raise TypeError(f"SilhouetteExperiment.look: expected None, a TaperedHand, an "
                             f"EllipsoidHand or an OrganicHand, got {type(self.look).__name__}")
         if self.known_camera and not getattr(self.look, "focal_px", 0):
