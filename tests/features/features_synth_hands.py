@@ -35,6 +35,7 @@ class Hand:
     angle_deg: float = 0.0
     forearm_w: float = 0.0  # > 0: a forearm of this width from the wrist to far off-image
     forearm_len: float = 1000.0  # ... or ending this far below the wrist (an arm cut short)
+    forearm_round: bool = False  # the arm's end a half disc (a stub's rounded end), not square
     shape: tuple[int, int] = (240, 320)
     truth: dict = field(default_factory=dict)
 
@@ -107,6 +108,9 @@ def draw(hand: Hand) -> np.ndarray:
         quad = [hand.to_img(-hw, 1.0), hand.to_img(hw, 1.0), hand.to_img(hw, -far),
                 hand.to_img(-hw, -far)]
         m |= _inside_convex(px, py, quad)
+        if hand.forearm_round:
+            c = hand.to_img(0.0, -far)
+            m |= (px - c[0]) ** 2 + (py - c[1]) ** 2 <= hw * hw
     return m
 
 
@@ -125,6 +129,9 @@ def draw_cv2(hand: Hand) -> np.ndarray:
         quad = np.array([hand.to_img(-hw, 1.0), hand.to_img(hw, 1.0),
                          hand.to_img(hw, -hand.forearm_len), hand.to_img(-hw, -hand.forearm_len)])
         cv2.fillConvexPoly(img, np.round(quad * k).astype(np.int32), 1, cv2.LINE_8, S)
+        if hand.forearm_round:
+            cv2.circle(img, fx(hand.to_img(0.0, -hand.forearm_len)), int(round(hw * k)), 1, -1,
+                       cv2.LINE_8, S)
     for f in hand.fingers:
         pts, dirs = hand.joints(f)
         r = 0.5 * f.thickness

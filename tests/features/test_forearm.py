@@ -100,6 +100,56 @@ def test_an_arm_cut_short_is_cut_at_its_neck(angle):
                                atol=0.5)
 
 
+@pytest.mark.parametrize("angle", [0.0, 20.0, -30.0])
+@pytest.mark.parametrize("end", ["inside", "border"])
+def test_a_stub_with_a_rounded_end_is_cut_at_its_neck(angle, end):
+    """A stub whose end is rounded (a half disc: its narrowest chords lie in the end, not at
+    the wrist), ending inside the image or cut by its border: the wrist is still where the
+    stub joins the palm. Palm 64 wide, stub 40 wide, 30 long plus its 20 px end."""
+    from tests.features.features_synth_hands import centred_wrist, draw, two_finger
+
+    if end == "inside":  # the hand spans 50 px below its wrist to 190 above
+        where = dict(shape=(300, 320), wrist=centred_wrist(angle, 140.0, centre=(160.0, 150.0)))
+    else:  # the bottom border cuts the stub's rounded end halfway (where the stub is lowest)
+        where = dict(shape=(240, 320), wrist=(160.0 + 60.0 * np.sin(np.radians(angle)),
+                                              240.0 - 40.0 * np.cos(np.radians(angle))))
+    hand = two_finger(angle, forearm_w=40.0, forearm_len=30.0, forearm_round=True, **where)
+    drawn = draw(hand)
+    assert drawn[-1].any() == (end == "border")
+    m = torch.from_numpy(drawn.astype(np.uint8))[None]
+    f = extract_features(m)
+    assert f.forearm[0] and f.wrist_valid[0]
+    assert np.linalg.norm(f.wrist[0].numpy() - hand.to_img(0.0, 0.0)) <= 3.0
+    cut = cut_forearm(m, f)[0].bool().numpy()
+    w, _, u = hand.frame()
+    iy, ix = np.nonzero(cut)
+    assert ((np.stack([ix, iy], 1) - w) @ u > -3.5).all()  # the stub is gone to a strip
+
+
+def test_the_organic_hands_wrist_is_found_above_its_stub():
+    """The organic hand's wrist stub (an elliptic cylinder from the palm, seen in the
+    experiment's three-quarter view, its end in the image or at its border, ~20 px beyond the
+    wrist): the wrist found is the palm's wrist end, drawn from the skeleton, within 15 px in
+    92 % of the frames of both users (95 % measured; 86 % before the stub's rounded end was
+    kept clear of)."""
+    from torchhand.synth import render_organic_masks
+    from torchhand.synth.silhouettes import camera_geometry
+
+    err = []
+    for user in ("r13_35", "r13_40"):
+        m, x = experiment_states(user, B=8, T=55, seed=2, every=2)
+        masks = render_organic_masks(m, x, H, W, seed=0)
+        _, box, t, _ = camera_geometry(m, x.reshape(-1, x.shape[-1]))
+        # the box's corners (x, y, z) -> the centre of its wrist face (y = 0)
+        truth = box[:, :8, :2].reshape(-1, 2, 2, 2, 2)[:, :, 0].mean((1, 2)) + t
+        f = extract_features(torch.from_numpy(masks.reshape(-1, H, W)))
+        ok = f.wrist_valid.numpy()
+        assert ok.mean() > 0.85 and f.forearm.float().mean() > 0.8
+        err.append(np.linalg.norm(f.wrist.numpy() - truth, axis=1)[ok])
+    err = np.concatenate(err)
+    assert (err <= 15.0).mean() >= 0.92, np.sort(err)[-10:]
+
+
 def test_a_palm_narrowing_to_its_end_is_not_an_arm():
     """The palm's own end narrows on toward the wrist (rounded corners, a trapezoid, a
     superellipsoid seen edge-on): no neck, no arm, on three foreign looks' masks."""

@@ -87,12 +87,14 @@ def _run_extent(on: np.ndarray, c: int) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-NECK_NARROWING = 0.12
+NECK_NARROWING = 0.2
 """a neck is this much narrower than the palm's inscribed circle (a fraction of its
 diameter)."""
 NECK_RUN = 0.5
 """and stays that narrow for this many palm radii, and 10 px at least (a palm's rounded end
 does not)."""
+BORDER_PX = 3
+"""a chord ending this near the image border may be cut short by it."""
 
 
 def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarray
@@ -100,12 +102,14 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
     """Wrist point, confidence and whether an arm goes on past it.
 
     Walks from the palm centre against ``u`` (the wrist → fingers direction), measuring the
-    silhouette's cross-section across u. A cross-section that narrows and widens again (or runs
-    to the border) is a wrist joining a forearm: its narrowest place (nearest the palm) is the
-    wrist. So is a neck: a cross-section more than ``NECK_NARROWING`` under the diameter of the
-    palm's inscribed circle that stays as narrow for ``NECK_RUN`` palm radii (and 10 px) before the
-    silhouette ends in the image (an arm cut short). Otherwise the silhouette's end opposite
-    the fingers is.
+    silhouette's cross-section across u. A neck, a cross-section more than ``NECK_NARROWING``
+    under the diameter of the palm's inscribed circle from which the width holds (within a few
+    px) for ``NECK_RUN`` palm radii and 10 px, is a wrist joining an arm, whether the arm runs
+    on, out of the image or ends in it (a sleeve, a crop, a wrist stub): its first such chord
+    is the wrist. Else a cross-section that narrows less and widens again (or runs to the
+    border) is: its narrowest place (nearest the palm). Otherwise the silhouette's end
+    opposite the fingers is. The last ``0.3`` palm radii before the silhouette ends (a rounded
+    end: a box's corners, a fist, a stub's end) never hold the wrist.
 
     Returns:
         ``(wrist (2,), confidence, arm)``: ``arm`` is True where the silhouette reaches the
@@ -128,36 +132,47 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
     width = (hi - lo + 1).astype(np.float64)
     mid = center - s[:n, None] * u + (0.5 * (lo + hi) - T)[:, None] * v  # chord midpoints
     rows = np.arange(n)
-    # a chord the image border cuts short says nothing about the silhouette's width
-    clipped = ~in_img[rows, np.clip(lo - 1, 0, 2 * T)] | ~in_img[rows, np.clip(hi + 1, 0, 2 * T)]
+    # a chord the image border cuts short says nothing about the silhouette's width; the
+    # cleaned mask may stop a pixel or two short of the border it runs into
+    clipped = ~in_img[rows, np.clip(lo - BORDER_PX, 0, 2 * T)] | \
+        ~in_img[rows, np.clip(hi + BORDER_PX, 0, 2 * T)]
     reaches_border = at_border or bool(clipped[-max(1, int(0.3 * radius)):].any())
     open_end = reaches_border or n == len(s)  # runs on: an arm, not the palm's end
     w_palm = width[: max(1, int(0.5 * radius))].max()
-    # an end in the background is rounded (a box's corners, a fist): keep clear of it
-    a, b = int(0.5 * radius), n if open_end else n - max(2, int(0.3 * radius))
+    # an end in the background is rounded (a box's corners, a fist, an arm cut short that
+    # ends at the border): keep clear of it
+    a, b = int(0.5 * radius), n - max(2, int(0.3 * radius))
     cand = np.flatnonzero(~clipped[a:b]) + a
     if len(cand):
+        # a neck: narrower than the palm's inscribed circle and as narrow for a while, an arm
+        # (one cut short too: a sleeve, a crop, a wrist stub, ending in the image or at its
+        # border). The palm's own end (a trapezoid, rounded corners) narrows on toward its end
+        # instead, and the palm below a thumb is narrower than the chord across the thumb's
+        # base but not than the circle that fits in the palm. The neck is the first such
+        # chord, nearest the palm, from which the width holds (within tol) that long: the
+        # narrowest chord may lie in the stub's rounded end
+        narrow = cand[width[cand] < (1.0 - NECK_NARROWING) * 2.0 * radius]
+        if len(narrow):
+            tol = max(2.5, 0.05 * w_palm)
+            i = np.arange(b)
+            off = (np.abs(width[None, :b] - width[narrow, None]) > tol) & (i >= narrow[:, None])
+            run = np.where(off.any(1), off.argmax(1), b) - narrow  # (len(narrow),)
+            # and 10 px at least: an edge-on palm's small radius would let its slowly
+            # narrowing end pass
+            held = np.flatnonzero(run >= max(10.0, NECK_RUN * radius))
+            if len(held):
+                j = int(narrow[held[0]])
+                neck = 1.0 - width[j] / (2.0 * radius)
+                return mid[j], ramp(neck, NECK_NARROWING, 0.35), True
         wc = width[cand]
-        # nearest the palm among the narrowest (a forearm widens away from the wrist)
+        # else an arm that narrows less: nearest the palm among the narrowest (a forearm
+        # widens away from the wrist)
         k = int(cand[np.flatnonzero(wc <= wc.min() + max(2.5, 0.05 * w_palm))[0]])
         narrowing = (w_palm - width[k]) / w_palm
         later = cand[cand > k]
         widens = len(later) > 0 and width[later].max() > width[k] * 1.08
         if narrowing > 0.08 and (widens or open_end):
             return mid[k], ramp(narrowing, 0.05, 0.2), reaches_border
-        # a neck: narrower than the palm's inscribed circle and as narrow for a while before
-        # the silhouette ends in the image, an arm cut short (a sleeve, a crop, a wrist
-        # stub). The palm's own end (a trapezoid, rounded corners) narrows on toward its end
-        # instead, and the palm below a thumb is narrower than the chord across the thumb's
-        # base but not than the circle that fits in the palm
-        neck = 1.0 - width[k] / (2.0 * radius)
-        if neck > NECK_NARROWING:
-            tol = max(2.5, 0.05 * w_palm)
-            off = np.flatnonzero(np.abs(width[k:b] - width[k]) > tol)
-            # and 10 px at least: an edge-on palm's small radius would let its slowly
-            # narrowing end pass
-            if (int(off[0]) if len(off) else b - k) >= max(10.0, NECK_RUN * radius):
-                return mid[k], ramp(neck, NECK_NARROWING, 0.25), True
     if open_end:
         ok = np.flatnonzero(~clipped)
         return mid[ok[-1] if len(ok) else n - 1], 0.3, reaches_border
