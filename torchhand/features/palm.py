@@ -143,6 +143,7 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
     # ends at the border): keep clear of it
     a, b = int(0.5 * radius), n - max(2, int(0.3 * radius))
     cand = np.flatnonzero(~clipped[a:b]) + a
+    tol = max(2.5, 0.05 * w_palm)  # widths this close are one width
     if len(cand):
         # a neck: narrower than the palm's inscribed circle and as narrow for a while, an arm
         # (one cut short too: a sleeve, a crop, a wrist stub, ending in the image or at its
@@ -153,7 +154,6 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
         # narrowest chord may lie in the stub's rounded end
         narrow = cand[width[cand] < (1.0 - NECK_NARROWING) * 2.0 * radius]
         if len(narrow):
-            tol = max(2.5, 0.05 * w_palm)
             i = np.arange(b)
             off = (np.abs(width[None, :b] - width[narrow, None]) > tol) & (i >= narrow[:, None])
             run = np.where(off.any(1), off.argmax(1), b) - narrow  # (len(narrow),)
@@ -167,7 +167,7 @@ def find_wrist(mask: np.ndarray, center: np.ndarray, radius: float, u: np.ndarra
         wc = width[cand]
         # else an arm that narrows less: nearest the palm among the narrowest (a forearm
         # widens away from the wrist)
-        k = int(cand[np.flatnonzero(wc <= wc.min() + max(2.5, 0.05 * w_palm))[0]])
+        k = int(cand[np.flatnonzero(wc <= wc.min() + tol)[0]])
         narrowing = (w_palm - width[k]) / w_palm
         later = cand[cand > k]
         widens = len(later) > 0 and width[later].max() > width[k] * 1.08
