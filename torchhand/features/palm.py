@@ -91,8 +91,8 @@ NECK_NARROWING = 0.2
 """a neck is this much narrower than the palm's inscribed circle (a fraction of its
 diameter)."""
 NECK_RUN = 0.5
-"""and stays that narrow for this many palm radii, and 10 px at least (a palm's rounded end
-does not)."""
+"""and its width holds (within a few px) from there for this many palm radii, and 10 px at
+least (a palm's rounded end narrows on instead)."""
 BORDER_PX = 3
 """a chord ending this near the image border may be cut short by it."""
 

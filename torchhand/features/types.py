@@ -96,8 +96,9 @@ class HandFeatures:
         wrist: (N, 2) point; wrist_valid (N,); wrist_confidence (N,).
         forearm: (N,) bool, the silhouette leaves the image border on the wrist side, or
             goes on past a neck narrower than the palm before it ends (an arm, or one cut
-            short by a sleeve or a crop), so the wrist is a narrowest cross-section, not the
-            silhouette's end (:func:`~torchhand.features.palm.find_wrist`).
+            short by a sleeve or a crop), so the wrist is where the arm joins the palm (the
+            neck's first chord, or the narrowest cross-section), not the silhouette's end
+            (:func:`~torchhand.features.palm.find_wrist`).
         masks: (N, H, W) bool, the cleaned silhouettes.
         contours: per image, the cleaned outer contour as a (K, 2) float array (x, y), in
             OpenCV's order; (0, 2) for a blank mask. Not batched.
