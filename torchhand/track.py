@@ -131,7 +131,7 @@ class PipelineConfig:
     0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86. (Those are of the untruncated σ; the experiment's
     own r13 figure, 100 seeds per user: 0.52 / 0.55 -> 0.97 / 0.97, tapered 0.54 / 0.59 ->
     0.93 / 0.94.)"""
-    finger_thickness_std: float = 0.0
+    finger_thickness_std: float = 0.1
     """the fingers' thickness as a multiple of the model file's: the std of how far a hand's
     may be from it, for the reported uncertainty alone (0: none). Under weak perspective a
     silhouette shows image scale × size, and the fingers' known thickness is what fixes the
@@ -149,6 +149,16 @@ class PipelineConfig:
     shape and shrinks both its covariance and that sensitivity (-20 / -6 px per unit at
     0.7×), and the truncation of the reported belief takes most of the added spread back
     (own masks: r13 σ 3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
+    tip_overhang_std: float = 0.5
+    """how far each fingertip reaches past its last joint, in units of the tip's radius: the
+    std of how far a hand's may be from the capsule's 1 (its half sphere), for the reported
+    uncertainty alone (0: none). A silhouette shows where the fingertip ends, not where its
+    bone does: a hand whose flesh ends nearer the bone than the model's half sphere (a
+    pointed fingertip) has its distal links fitted short by the difference, and every frame
+    repeats it. The reported covariance follows that error through the outline update's gains
+    as one more repeating error (:mod:`torchhand.filter.consider`, with the tip caps'
+    derivative with respect to their stretch along the bone); the estimate is the same either
+    way, bit for bit."""
     candidate_spread: bool = True
     """the reported covariance covers the kept coarse candidates' spread about the estimate
     as well as the filter's own, ``P + [S - P]₊`` (:mod:`torchhand.coarse.spread`: each
@@ -404,7 +414,8 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
-        for name in ("persistent_outline_px", "finger_thickness_std", "adapt_thin_fingers_below"):
+        for name in ("persistent_outline_px", "finger_thickness_std", "tip_overhang_std",
+                     "adapt_thin_fingers_below"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
@@ -852,21 +863,24 @@ class SilhouetteTracker:
     @property
     def _follows_repeating_errors(self) -> bool:
         cfg = self.config
-        return cfg.persistent_outline_px > 0 or cfg.finger_thickness_std > 0
+        return (cfg.persistent_outline_px > 0 or cfg.finger_thickness_std > 0
+                or cfg.tip_overhang_std > 0)
 
     def _with_bias_gain(self, hs: HypothesisSet | None) -> HypothesisSet | None:
         """``hs`` following its repeating errors from here on (a zero ``bias_gain``,
-        (B, H, n, K + 1): the K outline samples' own, then the fingers' thickness) where
-        ``persistent_outline_px`` or ``finger_thickness_std`` asks and it does not yet."""
+        (B, H, n, K + 2): the K outline samples' own, then the fingers' thickness and their
+        tips' overhang) where ``persistent_outline_px``, ``finger_thickness_std`` or
+        ``tip_overhang_std`` asks and it does not yet."""
         if hs is None or not self._follows_repeating_errors or hs.bias_gain is not None:
             return hs
-        return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K + 1,)))
+        return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K + 2,)))
 
     def _repeating_variances(self, like: Tensor) -> Tensor:
-        """(K + 1,) the variances of the errors ``bias_gain``'s columns follow."""
+        """(K + 2,) the variances of the errors ``bias_gain``'s columns follow."""
         cfg = self.config
-        var = like.new_full((self.outline.K + 1,), float(cfg.persistent_outline_px) ** 2)
-        var[-1] = float(cfg.finger_thickness_std) ** 2
+        var = like.new_full((self.outline.K + 2,), float(cfg.persistent_outline_px) ** 2)
+        var[-2] = float(cfg.finger_thickness_std) ** 2
+        var[-1] = float(cfg.tip_overhang_std) ** 2
         return var
 
     def _contour_update(self, hs: HypothesisSet, sd: SignedDistance,
@@ -898,12 +912,12 @@ class SilhouetteTracker:
         lw = lw - torch.logsumexp(lw, 1, keepdim=True)
         M = hs.bias_gain
         if M is not None:  # the samples' repeating errors are the update's rows, in order;
-            # then the thickness, which moves each sample by its Hf
+            # then the thickness and the tips' overhang, which move each sample by Hf, Ho
             K = self.outline.K
             Hm = torch.where(info.observed[..., None], up.Hm, 0.0)
-            Hf = torch.where(info.observed, up.Hf, 0.0)[..., None]
-            M = update_bias_gain(M.reshape(B * H, n, K + 1), info.gain, Hm, Hf).reshape(
-                B, H, n, K + 1)
+            E = torch.where(info.observed[..., None], torch.stack([up.Hf, up.Ho], -1), 0.0)
+            M = update_bias_gain(M.reshape(B * H, n, K + 2), info.gain, Hm, E).reshape(
+                B, H, n, K + 2)
         return hs.replace(mean=up.mean.reshape(B, H, n), cov=up.cov.reshape(B, H, n, n),
                           log_weight=lw, bias_gain=M)
 

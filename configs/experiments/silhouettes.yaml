@@ -262,7 +262,13 @@ pipeline:
   # hand's absolute size under weak perspective, so a wrong one scales the whole shape. The
   # reported covariance follows that error through the outline update's gains (0: the file's
   # thickness taken as exact). The estimate is the same either way.
-  finger_thickness_std: 0.0
+  finger_thickness_std: 0.1
+  # the std of how far each fingertip reaches past its last joint, in tip radii (the
+  # capsule's half sphere: 1), for the reported sigma alone: a silhouette shows where the
+  # fingertip ends, not where its bone does, so a pointed fingertip has its distal links
+  # fitted short. The reported covariance follows that error through the outline update's
+  # gains (0: the capsule's tip taken as exact). The estimate is the same either way.
+  tip_overhang_std: 0.5
   # the reported covariance covers the kept coarse candidates' spread about the estimate
   # as well as the filter's own (each candidate weighted by exp(-energy / coarse
   # temperature); t, q and joint angles): where a silhouette fits several poses about

@@ -402,21 +402,24 @@ def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
     assert (gap > -1e-9).all() and (gap.amax(-1) > 1e-6).all()
 
 
-@pytest.mark.parametrize("field, value", [("persistent_outline_px", 1.0),
-                                          ("finger_thickness_std", 0.1)])
+@pytest.mark.parametrize("field, value, grows", [
+    ("persistent_outline_px", 1.0, ("r11", "r12", "r13", "r21", "r22", "r23", "rw", "rh", "rd")),
+    ("finger_thickness_std", 0.1, ("r11", "r12", "r13", "r21", "r22", "r23", "rw", "rh", "rd")),
+    ("tip_overhang_std", 0.5, ("r13", "r23"))])
 def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, clip, field,
-                                                                         value):
-    """``persistent_outline_px`` (each outline sample's repeating error) and
-    ``finger_thickness_std`` (the file's finger thickness as an assumed value): every frame's
+                                                                         value, grows):
+    """``persistent_outline_px`` (each outline sample's repeating error),
+    ``finger_thickness_std`` (the file's finger thickness as an assumed value) and
+    ``tip_overhang_std`` (the capsule's round tip as the fingertip's end): every frame's
     estimate is the same, its covariance the filter's plus their part (positive
-    semi-definite, and larger on every shape entry from the first frame on); batched equals
-    one at a time."""
+    semi-definite, and larger from the first frame on on every shape entry, the tips' on the
+    distal links'); batched equals one at a time."""
     from dataclasses import replace
 
     _, masks = clip
     base = replace(_small_config(), dtype="float64")
     base = replace(base, tracker=replace(base.tracker, report_truncated=False),
-                   persistent_outline_px=0.0, finger_thickness_std=0.0,
+                   persistent_outline_px=0.0, finger_thickness_std=0.0, tip_overhang_std=0.0,
                    candidate_spread=False)
     m = torch.from_numpy(masks[:, :3])
     own = SilhouetteTracker(model, base).track(m, keep_cov=True)
@@ -427,9 +430,11 @@ def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, 
     torch.testing.assert_close(own.filter_std, own.std, rtol=0, atol=0)
     gap = out.cov - own.cov  # (B, T, n, n)
     assert (torch.linalg.eigvalsh(gap) > -1e-9).all()
-    sh = model.layout.shape
-    extra = gap.diagonal(dim1=-2, dim2=-1)[..., sh]  # (B, T, S + 3)
-    assert (extra > 1e-3).all()
+    idx = [model.layout.index(name) for name in grows]
+    extra = gap.diagonal(dim1=-2, dim2=-1)[..., idx]  # (B, T, len(grows))
+    # (a tip foreshortened in the view moves its samples little: its part is small there)
+    assert (extra > (1e-5 if field == "tip_overhang_std" else 1e-3)).all()
+    assert extra[:, -1].amax() > 0.1
     one = wide.track(m[1:2], keep_cov=True)
     torch.testing.assert_close(one.cov[0], out.cov[1], rtol=1e-9, atol=1e-9)
     for bad in (-0.5, math.inf, True):

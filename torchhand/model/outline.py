@@ -78,14 +78,18 @@ class OutlineSamples:
 
     # ------------------------------------------------------------------------------------
     def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None,
-                            thickness: bool = False, link_factor: Tensor | None = None
-                            ) -> tuple[Tensor, ...]:
+                            thickness: bool = False, link_factor: Tensor | None = None,
+                            overhang: bool = False) -> tuple[Tensor, ...]:
         """``(p (B, K, 2), dp_dx (B, K, 2, n), visible (B, K))`` at states ``x`` (B, n);
         ``finger_scale`` (B,): each hand's finger radii as a multiple of the model's (None: 1);
         ``link_factor`` (B, S): each link's radius besides, as a multiple of the model file's
         (a tapered finger, :meth:`~torchhand.model.hand.HandModel.finger_taper`; None: 1).
         With ``thickness``, also ``dp_df`` (B, K, 2): the samples' derivative with respect to
-        the fingers' thickness as a multiple of the model file's (zero on the palm).
+        the fingers' thickness as a multiple of the model file's (zero on the palm). With
+        ``overhang`` (and ``thickness``), after it ``dp_do`` (B, K, 2): their derivative with
+        respect to how far each fingertip reaches past its last joint, in units of the tip's
+        radius (1 is the capsule's half sphere): the tip caps stretched along their bones, as
+        seen (foreshortened); zero off the tip caps.
         """
         model = self.model
         L = model.layout
@@ -161,7 +165,17 @@ class OutlineSamples:
         r0 = ht_file * s_img  # ∂r/∂f: the file's radius, (B, S)
         df = torch.cat([(sg[:, None] * r0[:, c, None]) * nh[:, c], r0[:, cc, None] * dirc,
                         torch.zeros_like(p_box)], 1)  # (B, K, 2)
-        return p, J, vis, df
+        if not overhang:
+            return p, J, vis, df
+        # the cap as a half spheroid stretched by (1 + o) along its bone: its outline's support
+        # in the sample's direction e_φ grows by r (e_φ · û)² = r c² cos² φ per unit of o,
+        # c = the bone's in-plane share (a foreshortened bone's tip hardly moves)
+        l3 = (pk_[:, en] - pk_[:, st]).norm(dim=-1)  # (B, S) model units
+        seen = (ell[..., 0] / (l3 * s_img).clamp(min=1e-9)).clamp(max=1.0)  # (B, S)
+        do = torch.cat([torch.zeros_like(p_side),
+                        (r[:, cc] * seen[:, cc].square() * ca[:, 0])[..., None] * dh[:, cc],
+                        torch.zeros_like(p_box)], 1)  # (B, K, 2)
+        return p, J, vis, df, do
 
     def _visible(self, p: Tensor, a: Tensor, b: Tensor, r: Tensor, x: Tensor) -> Tensor:
         """(B, K) bool: the sample lies on the outline of the union of all parts."""

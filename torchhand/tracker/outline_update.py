@@ -48,13 +48,15 @@ _COST_SLACK = 1e-3
 @dataclass
 class _Linearisation:
     """The outline at some states, rows ``(R,)``: distances ``d`` (R, K), their Jacobian
-    ``Hm`` (R, K, n) and derivative ``Hf`` (R, K) with respect to the fingers' thickness (as a
-    multiple of the model file's), the samples visible ``vis`` and inside the image ``inside``
-    (R, K), and the prior part of J, ``prior`` (R,)."""
+    ``Hm`` (R, K, n) and derivatives ``Hf``, ``Ho`` (R, K) with respect to the fingers'
+    thickness (as a multiple of the model file's) and their tips' overhang (in tip radii), the
+    samples visible ``vis`` and inside the image ``inside`` (R, K), and the prior part of J,
+    ``prior`` (R,)."""
 
     d: Tensor
     Hm: Tensor
     Hf: Tensor
+    Ho: Tensor
     vis: Tensor
     inside: Tensor
     prior: Tensor
@@ -71,7 +73,7 @@ class _Linearisation:
         return _Linearisation(*(getattr(self, name)[idx] for name in _FIELDS))
 
 
-_FIELDS = ("d", "Hm", "Hf", "vis", "inside", "prior")
+_FIELDS = ("d", "Hm", "Hf", "Ho", "vis", "inside", "prior")
 _FIELDS_AT = ("d", "vis", "inside", "prior")  # all but the derivatives
 
 
@@ -87,8 +89,9 @@ def _no_worse(a: _Linearisation, b: _Linearisation, std: float, saturation: floa
 @dataclass
 class OutlineUpdate:
     """The result: ``mean`` (R, n), ``cov`` (R, n, n), the last linearisation's ``info``,
-    Jacobian ``Hm`` (R, K, n) and the distances' derivative ``Hf`` (R, K) with respect to the
-    fingers' thickness, per row how many steps were ``halved`` and ``refused`` (R,) long, and
+    Jacobian ``Hm`` (R, K, n) and the distances' derivatives ``Hf`` and ``Ho`` (R, K) with
+    respect to the fingers' thickness and their tips' overhang (the consider parameters of
+    :mod:`torchhand.filter.consider`), per row how many steps were ``halved`` and ``refused`` (R,) long, and
     per mask whether the start's chain was kept, ``from_start`` (B,) bool (None without a
     start or unchecked)."""
 
@@ -97,6 +100,7 @@ class OutlineUpdate:
     info: UpdateInfo
     Hm: Tensor
     Hf: Tensor
+    Ho: Tensor
     halved: Tensor
     refused: Tensor
     from_start: Tensor | None = None
@@ -175,7 +179,7 @@ def outline_update(outline, sd, prior_mean: Tensor, prior_cov: Tensor, *, std: f
     info = UpdateInfo(*(None if (v := getattr(info, f.name)) is None else v[pick]
                         for f in fields(UpdateInfo)))
     return OutlineUpdate(up.mean[pick], up.cov[pick], info, up.Hm[pick], up.Hf[pick],
-                         up.halved[pick], up.refused[pick], use)
+                         up.Ho[pick], up.halved[pick], up.refused[pick], use)
 
 
 def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations, backtracks,
@@ -201,8 +205,8 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         fs_x = fs if fs is None or idx is None else fs[idx]  # (R,) those rows' scales
         lf_x = lf if lf is None or idx is None else lf[idx]
         # (R, K, 2), (R, K, 2, n), (R, K), (R, K, 2)
-        p, J, vis, dp_df = outline.points_and_jacobian(x, fs_x, thickness=True,
-                                                       link_factor=lf_x)
+        p, J, vis, dp_df, dp_do = outline.points_and_jacobian(
+            x, fs_x, thickness=True, link_factor=lf_x, overhang=True)
         if idx is not None:  # the maps are per mask: place the rows among all B·H
             p_all = p.new_zeros(BH, K, 2)
             p_all[idx] = p
@@ -216,13 +220,14 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
         # image axes is ~3× slower)
         Hm = torch.addcmul(g[..., 0, None] * J[..., 0, :], g[..., 1, None], J[..., 1, :])
         Hf = (g * dp_df).sum(-1)
+        Ho = (g * dp_do).sum(-1)
         prior = d.new_zeros(len(d))
         if backtracks > 0:  # (the unchecked update never compares costs)
             Li = L if idx is None else L[idx]
             e = x - (m if idx is None else m[idx])
             prior = torch.linalg.solve_triangular(Li, e[..., None], upper=False)[..., 0] \
                 .square().sum(-1)
-        return _Linearisation(d, Hm, Hf, vis, ok, prior)
+        return _Linearisation(d, Hm, Hf, Ho, vis, ok, prior)
 
     x = x0.reshape(BH, n).clone()
     lin = linearise(x, None)
@@ -239,7 +244,7 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
             m, P, y_hat, lin.Hm, var, rows, chol=(L, pd), need_cov=last,
             cov_R=var * cov_factor if cov_factor != 1 else None)
         x_new = retract(m, x_new)
-        Hm_used, Hf_used = lin.Hm, lin.Hf
+        Hm_used, Hf_used, Ho_used = lin.Hm, lin.Hf, lin.Ho
         if backtracks == 0:
             x = x_new
             if not last:
@@ -265,4 +270,4 @@ def _iterate(outline, sd, prior_mean, prior_cov, x0, std, saturation, iterations
             alpha *= 0.5
         halved += (tries > 0).long()
         refused[pend] += 1
-    return OutlineUpdate(x, cov, info, Hm_used, Hf_used, halved, refused), lin
+    return OutlineUpdate(x, cov, info, Hm_used, Hf_used, Ho_used, halved, refused), lin
