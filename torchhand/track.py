@@ -139,16 +139,18 @@ class PipelineConfig:
     smaller or larger. The reported covariance follows that error through the outline
     update's gains as one more repeating error (:mod:`torchhand.filter.consider`, with the
     outline samples' derivative with respect to the thickness); the estimate is the same
-    either way, bit for bit. Off by default, since measured it does not make the σ honest
-    where it would matter: on fingers drawn 0.7× / 1.35× the model's (tapered hand, 20 seeds
-    per user) r13 within ±2σ is 0.05 / 0.05 and 0.45 / 0.10 at 0.1 (0.05 / 0.00 and 0.45 /
-    0.10 without, untruncated); on the model's own masks and the tapered 1× hand 1.00 / 1.00
-    and 1.00 / 0.95 either way. On those two the estimate's sensitivity to the thickness is
-    -31 to -35 px of r13 per unit, what the thin hand's error shows (+10.7 / +9.4 px at
-    -0.3); but on a hand whose thickness is off, the length ranges' truncation holds the
-    shape and shrinks both its covariance and that sensitivity (-20 / -6 px per unit at
-    0.7×), and the truncation of the reported belief takes most of the added spread back
-    (own masks: r13 σ 3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
+    either way, bit for bit. 0.1 by default (until 3a616bb, 0): no hand is drawn from the
+    model file, and on the organic hand (skin-like knuckles and webbing, 10 seeds per user)
+    it takes the shape entries within ±2σ from 0.30-0.95 to 0.55-0.95 (r12 0.75 -> 0.90, the
+    palm's width 0.30 -> 0.70), with :attr:`tip_overhang_std` r13 0.45 -> 0.85. It does not
+    make the σ honest on fingers 30 % off: drawn 0.7× / 1.35× the model's (tapered hand, 20
+    seeds per user) r13 within ±2σ is 0.05 / 0.05 and 0.45 / 0.10 at 0.1 (0.05 / 0.00 and
+    0.45 / 0.10 without, untruncated). The estimate's sensitivity to the thickness is -31 to
+    -35 px of r13 per unit, what the thin hand's error shows (+10.7 / +9.4 px at -0.3); on a
+    hand whose thickness is off, the length ranges' truncation holds the shape and shrinks
+    both its covariance and that sensitivity (-20 / -6 px per unit at 0.7×), and the
+    truncation of the reported belief takes part of the added spread back (own masks: r13 σ
+    3.05 px untruncated without it, 4.41 with, 3.22 reported)."""
     tip_overhang_std: float = 0.5
     """how far each fingertip reaches past its last joint, in units of the tip's radius: the
     std of how far a hand's may be from the capsule's 1 (its half sphere), for the reported
@@ -157,8 +159,13 @@ class PipelineConfig:
     pointed fingertip) has its distal links fitted short by the difference, and every frame
     repeats it. The reported covariance follows that error through the outline update's gains
     as one more repeating error (:mod:`torchhand.filter.consider`, with the tip caps'
-    derivative with respect to their stretch along the bone); the estimate is the same either
-    way, bit for bit."""
+    derivative with respect to their stretch along the bone, foreshortened as seen); the
+    estimate is the same either way, bit for bit. 0.5 by default: its ±2σ spans a tip that
+    ends at the bone (0) to one twice the capsule's (2); the organic hand's tips, narrowing to
+    a small disc, end 0.4 of their radius past its skeleton. On the organic hand (10 seeds
+    per user, with ``finger_thickness_std`` 0.1) r13 within ±2σ 0.70 -> 0.85 and r23 0.85 ->
+    0.95; on the model's own masks the distal links' σ grows 3.0 -> 3.6 px, where all were
+    within ±2σ already."""
     candidate_spread: bool = True
     """the reported covariance covers the kept coarse candidates' spread about the estimate
     as well as the filter's own, ``P + [S - P]₊`` (:mod:`torchhand.coarse.spread`: each
