@@ -116,8 +116,8 @@ class PipelineConfig:
     within ±2σ 0.50 -> 0.75 / 0.92 at 4 / 9, but its median error 2.0 / 1.8 -> 5.1 / 3.6 and
     5.3 / 1.8 px, joint RMSE 5.6 -> 6.4 / 9.1°)."""
     persistent_outline_px: float = 1.5
-    """px: the std of an error of each outline sample that repeats in every frame (the
-    model's parts are not the hand's outline, and a pose that fits the silhouette wrongly
+    """px: the std of an error of each finger outline sample that repeats in every frame
+    (the palm's: ``persistent_palm_px``; the model's parts are not the hand's outline, and a pose that fits the silhouette wrongly
     stays wrong in the same way), for the reported uncertainty alone (0: none). The filter
     counts every frame's outline as new evidence, so the shape's variance shrinks as if such
     errors averaged out, and they do not: in the silhouette experiment the shape's error stays
@@ -131,6 +131,14 @@ class PipelineConfig:
     0.42 -> 0.88 / 0.90, shape 0.40 -> 0.86. (Those are of the untruncated σ; the experiment's
     own r13 figure, 100 seeds per user: 0.52 / 0.55 -> 0.97 / 0.97, tapered 0.54 / 0.59 ->
     0.93 / 0.94.)"""
+    persistent_palm_px: float = 3.0
+    """px: ``persistent_outline_px`` for the palm's outline samples. A palm is not a box: it
+    narrows toward the wrist, its corners and edges are rounded, and a box fitted to it is off
+    in the same way every frame, more than a capsule fitted to a finger. For the reported
+    uncertainty alone; the estimate is the same either way, bit for bit. On the organic hand
+    (a trapezoid palm, filleted and bevelled, 10 seeds per user) its width within ±2σ 0.70 ->
+    0.90 and its thickness 0.55 -> 0.95 against 1.5 px; on the model's own masks, whose palm
+    is a box, its σ grows (below, :attr:`tip_overhang_std`)."""
     finger_thickness_std: float = 0.1
     """the fingers' thickness as a multiple of the model file's: the std of how far a hand's
     may be from it, for the reported uncertainty alone (0: none). Under weak perspective a
@@ -421,8 +429,8 @@ class PipelineConfig:
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"PipelineConfig.track_refine_steps: expected an int >= 0, got "
                              f"{steps!r}")
-        for name in ("persistent_outline_px", "finger_thickness_std", "tip_overhang_std",
-                     "adapt_thin_fingers_below"):
+        for name in ("persistent_outline_px", "persistent_palm_px", "finger_thickness_std",
+                     "tip_overhang_std", "adapt_thin_fingers_below"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
@@ -870,14 +878,14 @@ class SilhouetteTracker:
     @property
     def _follows_repeating_errors(self) -> bool:
         cfg = self.config
-        return (cfg.persistent_outline_px > 0 or cfg.finger_thickness_std > 0
-                or cfg.tip_overhang_std > 0)
+        return (cfg.persistent_outline_px > 0 or cfg.persistent_palm_px > 0
+                or cfg.finger_thickness_std > 0 or cfg.tip_overhang_std > 0)
 
     def _with_bias_gain(self, hs: HypothesisSet | None) -> HypothesisSet | None:
         """``hs`` following its repeating errors from here on (a zero ``bias_gain``,
         (B, H, n, K + 2): the K outline samples' own, then the fingers' thickness and their
-        tips' overhang) where ``persistent_outline_px``, ``finger_thickness_std`` or
-        ``tip_overhang_std`` asks and it does not yet."""
+        tips' overhang) where ``persistent_outline_px``, ``persistent_palm_px``,
+        ``finger_thickness_std`` or ``tip_overhang_std`` asks and it does not yet."""
         if hs is None or not self._follows_repeating_errors or hs.bias_gain is not None:
             return hs
         return hs.replace(bias_gain=hs.mean.new_zeros(hs.mean.shape + (self.outline.K + 2,)))
@@ -886,6 +894,7 @@ class SilhouetteTracker:
         """(K + 2,) the variances of the errors ``bias_gain``'s columns follow."""
         cfg = self.config
         var = like.new_full((self.outline.K + 2,), float(cfg.persistent_outline_px) ** 2)
+        var[self.outline.palm_samples] = float(cfg.persistent_palm_px) ** 2
         var[-2] = float(cfg.finger_thickness_std) ** 2
         var[-1] = float(cfg.tip_overhang_std) ** 2
         return var

@@ -257,6 +257,10 @@ pipeline:
   # shape's sigma stops shrinking as if such errors averaged out (0: the filter's own). The
   # estimate is the same either way.
   persistent_outline_px: 1.5
+  # px: persistent_outline_px for the palm's outline samples: a palm is not a box (it narrows
+  # toward the wrist, its corners and edges are rounded), so a box fitted to it is off the
+  # same way every frame, more than a capsule fitted to a finger. Reported sigma alone.
+  persistent_palm_px: 3.0
   # the std of how far the hand's finger thickness may be from the model file's (as a
   # multiple of it), for the reported sigma alone: the known thickness is what fixes the
   # hand's absolute size under weak perspective, so a wrong one scales the whole shape. The

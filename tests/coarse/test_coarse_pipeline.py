@@ -405,10 +405,12 @@ def test_contour_cov_factor_widens_the_covariance_not_the_mean(model, clip):
 @pytest.mark.parametrize("field, value, grows", [
     ("persistent_outline_px", 1.0, ("r11", "r12", "r13", "r21", "r22", "r23", "rw", "rh", "rd")),
     ("finger_thickness_std", 0.1, ("r11", "r12", "r13", "r21", "r22", "r23", "rw", "rh", "rd")),
+    ("persistent_palm_px", 3.0, ("rw", "rh", "rd")),
     ("tip_overhang_std", 0.5, ("r13", "r23"))])
 def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, clip, field,
                                                                          value, grows):
-    """``persistent_outline_px`` (each outline sample's repeating error),
+    """``persistent_outline_px`` and ``persistent_palm_px`` (each finger and palm outline
+    sample's repeating error),
     ``finger_thickness_std`` (the file's finger thickness as an assumed value) and
     ``tip_overhang_std`` (the capsule's round tip as the fingertip's end): every frame's
     estimate is the same, its covariance the filter's plus their part (positive
@@ -419,8 +421,8 @@ def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, 
     _, masks = clip
     base = replace(_small_config(), dtype="float64")
     base = replace(base, tracker=replace(base.tracker, report_truncated=False),
-                   persistent_outline_px=0.0, finger_thickness_std=0.0, tip_overhang_std=0.0,
-                   candidate_spread=False)
+                   persistent_outline_px=0.0, persistent_palm_px=0.0,
+                   finger_thickness_std=0.0, tip_overhang_std=0.0, candidate_spread=False)
     m = torch.from_numpy(masks[:, :3])
     own = SilhouetteTracker(model, base).track(m, keep_cov=True)
     wide = SilhouetteTracker(model, replace(base, **{field: value}))
@@ -440,6 +442,30 @@ def test_repeating_errors_widen_the_reported_covariance_not_the_estimate(model, 
     for bad in (-0.5, math.inf, True):
         with pytest.raises(ValueError, match=f"PipelineConfig.{field}"):
             PipelineConfig(**{field: bad})
+
+
+def test_each_repeating_error_has_its_own_variance(model, clip):
+    """The columns ``bias_gain`` follows: the finger samples' (those the fingers' thickness
+    moves) at ``persistent_outline_px``², the palm's (which it does not) at
+    ``persistent_palm_px``², then the thickness and the tips' overhang."""
+    from dataclasses import replace
+
+    x, _ = clip
+    cfg = replace(PipelineConfig(), persistent_outline_px=1.5, persistent_palm_px=3.0,
+                  finger_thickness_std=0.1, tip_overhang_std=0.5)
+    tr = SilhouetteTracker(model, cfg)
+    var = tr._repeating_variances(torch.zeros((), dtype=F64))
+    o = tr.outline
+    assert var.shape == (o.K + 2,)
+    state = torch.zeros(x.shape[0], tr.model.n, dtype=F64)
+    state[:, :model.n] = x[:, 1].to(F64)
+    _, _, _, df = o.points_and_jacobian(state, thickness=True)
+    palm = df.norm(dim=-1).amax(0) == 0  # (K,)
+    assert palm.sum() == o.K - o.palm_samples.start and palm[o.palm_samples].all()
+    torch.testing.assert_close(var[:o.K][palm], torch.full((int(palm.sum()),), 9.0, dtype=F64))
+    torch.testing.assert_close(var[:o.K][~palm], torch.full((int((~palm).sum()),), 2.25,
+                                                             dtype=F64))
+    torch.testing.assert_close(var[o.K:], torch.tensor([0.01, 0.25], dtype=F64))
 
 
 def test_tracker_end_to_end_and_batched_equals_one_at_a_time(model, clip):

@@ -75,6 +75,8 @@ class OutlineSamples:
         else:
             self.box_coef, self.box_coef_rc = (along(v) for v in solid.edge_terms)
         self.K = len(self.side_capsule) + len(self.cap_capsule) + len(self.box_coef)
+        # the palm's samples come last
+        self.palm_samples = slice(len(self.side_capsule) + len(self.cap_capsule), self.K)
 
     # ------------------------------------------------------------------------------------
     def points_and_jacobian(self, x: Tensor, finger_scale: Tensor | None = None,
