@@ -117,8 +117,9 @@ class PipelineConfig:
     5.3 / 1.8 px, joint RMSE 5.6 -> 6.4 / 9.1°)."""
     persistent_outline_px: float = 1.5
     """px: the std of an error of each finger outline sample that repeats in every frame
-    (the palm's: ``persistent_palm_px``; the model's parts are not the hand's outline, and a pose that fits the silhouette wrongly
-    stays wrong in the same way), for the reported uncertainty alone (0: none). The filter
+    (the palm's: ``persistent_palm_px``; the model's parts are not the hand's outline, and a
+    pose that fits the silhouette wrongly stays wrong in the same way), for the reported
+    uncertainty alone (0: none). The filter
     counts every frame's outline as new evidence, so the shape's variance shrinks as if such
     errors averaged out, and they do not: in the silhouette experiment the shape's error stays
     as large from frame 10 on while its σ halves. The reported covariance adds the part of the
@@ -137,8 +138,9 @@ class PipelineConfig:
     in the same way every frame, more than a capsule fitted to a finger. For the reported
     uncertainty alone; the estimate is the same either way, bit for bit. On the organic hand
     (a trapezoid palm, filleted and bevelled, 10 seeds per user) its width within ±2σ 0.70 ->
-    0.90 and its thickness 0.55 -> 0.95 against 1.5 px; on the model's own masks, whose palm
-    is a box, its σ grows (below, :attr:`tip_overhang_std`)."""
+    0.90 and its thickness 0.55 -> 0.95 against 1.5 px; on the model's own masks (a box) the
+    palm's σ grows (width 4.5 -> 5.3 px, thickness 2.4 -> 3.7 px, median), all within ±2σ
+    either way."""
     finger_thickness_std: float = 0.1
     """the fingers' thickness as a multiple of the model file's: the std of how far a hand's
     may be from it, for the reported uncertainty alone (0: none). Under weak perspective a

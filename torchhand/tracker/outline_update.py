@@ -91,9 +91,9 @@ class OutlineUpdate:
     """The result: ``mean`` (R, n), ``cov`` (R, n, n), the last linearisation's ``info``,
     Jacobian ``Hm`` (R, K, n) and the distances' derivatives ``Hf`` and ``Ho`` (R, K) with
     respect to the fingers' thickness and their tips' overhang (the consider parameters of
-    :mod:`torchhand.filter.consider`), per row how many steps were ``halved`` and ``refused`` (R,) long, and
-    per mask whether the start's chain was kept, ``from_start`` (B,) bool (None without a
-    start or unchecked)."""
+    :mod:`torchhand.filter.consider`), per row how many steps were ``halved`` and
+    ``refused`` (R,) long, and per mask whether the start's chain was kept, ``from_start``
+    (B,) bool (None without a start or unchecked)."""
 
     mean: Tensor
     cov: Tensor
