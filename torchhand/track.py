@@ -508,7 +508,7 @@ class SilhouetteTrack:
 
     mean: Tensor  # (B, T, n) the most probable hypothesis (truncated: report_truncated)
     std: Tensor  # (B, T, n) with the repeating errors' part (persistent_outline_px,
-    # finger_thickness_std)
+    # persistent_palm_px, finger_thickness_std, tip_overhang_std)
     n_live: Tensor  # (B, T) hypotheses alive
     spawned: Tensor  # (B, T) branches spawned
     rejected: Tensor  # (B, T) hypotheses rejected by a constraint
@@ -519,8 +519,8 @@ class SilhouetteTrack:
     seconds: dict = field(default_factory=dict)  # time per stage, and counts of events
     cov: Tensor | None = None  # (B, T, n, n) of the most probable hypothesis, when kept
     filter_std: Tensor | None = None  # (B, T, n) the filter's own, which counts every frame
-    # as fresh evidence and the file's finger thickness as known (as ``std`` where
-    # persistent_outline_px and finger_thickness_std are 0)
+    # as fresh evidence and the file's finger thickness and capsule tips as known (as
+    # ``std`` where the four repeating errors' stds are 0, candidate_spread off)
     finger_scale: Tensor | None = None  # (B, T) the fingers' thickness over the model's as
     # measured up to each frame, which the next frame uses (adapt_finger_thickness, or a
     # sequence caught by adapt_thin_fingers_below; 1 elsewhere, or until a finger is seen whole)
