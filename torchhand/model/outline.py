@@ -211,7 +211,7 @@ class OutlineSamples:
             slab = ((p - centre[:, None]) @ nrm.mT).abs() - half[:, None]  # (B, K, G)
             palm_sdf = slab.amax(-1)  # (B, K)
             is_box = torch.zeros(K, dtype=torch.bool, device=p.device)
-            is_box[ns + nc:] = True
+            is_box[self.palm_samples] = True
             in_palm = palm_sdf < -0.5
             on_hull = palm_sdf > -0.5
             return torch.where(is_box[None], on_hull & ~in_caps, ~in_palm & ~in_caps)
