@@ -41,6 +41,7 @@ from .core import check_shape
 from .features import FeatureConfig, FeatureWorkers, HandFeatures, cut_forearm, extract_features
 from .features.cleanup import as_mask_batch
 from .features.distance import SignedDistance
+from .labelling import labelling_changes, relabel
 from .filter.consider import persistent_cov, update_bias_gain
 from .model.hand import HandModel
 from .model.outline import OutlineSamples
@@ -315,6 +316,16 @@ class PipelineConfig:
     (each user in a batch of its own), candidate recall 0.945 / 0.936 -> 0.948 / 0.943 and
     joint RMSE 5.25 / 5.66 -> 5.11 / 5.13°; on the experiment's own (both users in one batch)
     0.948 / 0.947 -> 0.951 / 0.951 and 5.44 / 5.16 -> 5.25 / 5.04°."""
+    continuous_labelling: bool = True
+    """for a mirror-symmetric hand under weak perspective (two labellings of its fingers show
+    one silhouette: :mod:`torchhand.model.symmetry`), each frame is reported in the labelling
+    nearest the frame reported before it (:mod:`torchhand.labelling`), so a finger stays the
+    same finger, with its link lengths, over the whole sequence where the filter's most
+    probable hypothesis passes to the other labelling; ``SilhouetteTrack.relabelled`` marks
+    those frames. Only the report changes: the filter, its candidates and the estimates up to
+    the labelling are the same. Offline, the backward pass is reported in the labelling of the
+    forward pass's last frame, whose shape it is combined with. False: each frame in the
+    labelling of the filter's most probable hypothesis."""
     adapt_finger_thickness: bool = False
     """each sequence's model fingers take the thickness its silhouettes show: the median
     over the last 64 frames of the matched protrusions' widths against the model finger's
@@ -488,7 +499,7 @@ class PipelineConfig:
                 raise ValueError(f"PipelineConfig.{name}: expected a finite number >= 0, got "
                                  f"{v!r}")
         for name in ("adapt_finger_thickness", "candidate_spread", "track_carry", "offline",
-                     "track_keep_mirror",
+                     "track_keep_mirror", "continuous_labelling",
                      "track_keep_predictions", "track_refine_prior"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PipelineConfig.{name}: expected true or false, got "
@@ -540,6 +551,9 @@ class SilhouetteTrack:
     # pass gave (PipelineConfig.offline; None: one pass)
     finger_taper: Tensor | None = None  # (B, T) how much the model's fingers narrow from base
     # to tip after each frame, which the next frame uses (adapt_finger_taper; 0: the file's)
+    relabelled: Tensor | None = None  # (B, T) bool: the frames reported in the other labelling
+    # of the fingers than the filter's most probable hypothesis (continuous_labelling; None:
+    # a hand without that symmetry, or the option off)
 
     def sequences(self, rows: slice | Tensor) -> "SilhouetteTrack":
         """The results of the sequences ``rows`` (a slice or an index of the B)."""
@@ -612,6 +626,10 @@ class SilhouetteTracker:
         self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
                           if config.proposal_configs else None)
         self.symmetry = mirror_symmetry(model) if config.track_keep_mirror else None
+        # the labelling a track is reported in: only a weak-perspective (or orthographic)
+        # camera shows both labellings as one silhouette
+        self._relabelling = (mirror_symmetry(model) if config.continuous_labelling
+                             and not model.camera.is_perspective else None)
         # the pose entries a candidate's silhouette tests (t, q, joint angles), and the
         # labellings the candidates' spread is taken in
         self._fit_pose = slice(model.layout.t.start, model.layout.theta.stop)
@@ -1063,7 +1081,13 @@ class SilhouetteTracker:
         taper = fwd.finger_taper.gather(1, last[:, None])[:, 0]
         bwd, _ = self._track(reversed_frames(masks, lengths), self._workers, counted(T),
                              reverse_belief(end, layout), keep_cov, s, taper=taper)
-        return combine_passes(fwd, reverse_track(bwd, layout, lengths), layout, lengths)
+        bwd = reverse_track(bwd, layout, lengths)
+        if self._relabelling is not None:
+            # the backward pass starts from the forward pass's filter after its last frame;
+            # it is reported in the labelling that frame is reported in (its shape's)
+            at_end = fwd.relabelled.gather(1, last[:, None])  # (B, 1)
+            bwd = relabel(bwd, at_end.expand_as(bwd.relabelled), self._relabelling)
+        return combine_passes(fwd, bwd, layout, lengths)
 
     def _hand_sizes(self, masks: Tensor) -> Tensor:
         """(B,) float64 each sequence's hand size (:func:`~torchhand.resample.hand_size`) on
@@ -1274,9 +1298,13 @@ class SilhouetteTracker:
             if t + 1 < T:
                 now = nxt
         st = lambda k: torch.stack(out[k], 1)  # noqa: E731
-        return SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
-                               st("cand"), st("energy"), st("rows"), st("fingers"), secs,
-                               st("cov") if keep_cov else None, st("own"), st("fscale"),
-                               st("wratio"), candidate_energy=st("cenergy"),
-                               finger_taper=st("taper")), hs if keep_at is None else kept
+        track = SilhouetteTrack(st("mean"), st("std"), st("live"), st("sp"), st("rej"),
+                                st("cand"), st("energy"), st("rows"), st("fingers"), secs,
+                                st("cov") if keep_cov else None, st("own"), st("fscale"),
+                                st("wratio"), candidate_energy=st("cenergy"),
+                                finger_taper=st("taper"))
+        if self._relabelling is not None:  # one labelling of the fingers from frame 0 on
+            track = relabel(track, labelling_changes(track.mean, self._relabelling,
+                                                     self.model.layout), self._relabelling)
+        return track, hs if keep_at is None else kept
 

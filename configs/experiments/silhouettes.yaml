@@ -351,6 +351,11 @@ pipeline:
   # same 100 sequences per user: recall 0.945 / 0.936 -> 0.948 / 0.943; on the experiment's
   # own, 0.948 / 0.947 -> 0.951 / 0.951.
   track_keep_mirror: true
+  # a mirror-symmetric hand under weak perspective (two labellings of its fingers, one
+  # silhouette): each frame is reported in the labelling nearest the frame before it, so a
+  # finger stays the same finger, with its link lengths, where the filter passes to the mirror
+  # hypothesis (results: relabelled). Only the report changes.
+  continuous_labelling: true
   # each sequence's model fingers take the thickness its silhouettes show (the median width
   # of the matched protrusions against the model finger's), for a hand whose fingers are
   # thinner or thicker than the model file's. Off by default: under weak perspective a known

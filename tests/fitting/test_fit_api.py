@@ -126,6 +126,9 @@ def test_mask_fit_runs_end_to_end_with_covariances():
     a = out.arrays(1)
     assert a["resampled"].shape == () and a["resampled"] == 1 and a["coarse_grid_scale"] > 0.25
     assert "backward" not in a and out.backward is None  # online: one pass
+    # two_finger's two labellings: the frames reported in the other one than the filter's
+    assert a["relabelled"].shape == (3,) and a["relabelled"].dtype == bool
+    assert not a["relabelled"][0]  # frame 0 sets the labelling
 
 
 def test_offline_mask_fit_reports_its_passes_and_one_shape():
@@ -138,6 +141,7 @@ def test_offline_mask_fit_reports_its_passes_and_one_shape():
     out = fit(masks=masks, model=m, config=FitConfig(save_cov=True))
     a = out.arrays(0)
     assert a["backward"].shape == (4,) and a["backward"].dtype == bool and not a["backward"][-1]
+    assert a["relabelled"].shape == (4,) and a["relabelled"].dtype == bool
     sh = out.is_shape
     assert torch.equal(out.mean[:, :, sh], out.mean[:, -1:, sh].expand(-1, 4, -1))
     torch.testing.assert_close(out.cov.diagonal(dim1=-2, dim2=-1).sqrt(), out.std)

@@ -40,7 +40,11 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
                                turned;
     ``palm_corner_last_frame_median``  where the tracker estimates the palm's corner cut
                                (``PipelineConfig.palm_corner``), its median at the last frame
-                               (the model's own masks draw box palms: 0).
+                               (the model's own masks draw box palms: 0);
+    ``relabelled_frame_fraction``  frames reported in the other labelling of the fingers than
+                               the filter's most probable hypothesis, so that each sequence
+                               keeps one (``PipelineConfig.continuous_labelling``);
+                               ``relabelled_sequence_fraction`` sequences with any.
 """
 
 from __future__ import annotations
@@ -225,6 +229,11 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
             **({} if (bk := getattr(track, "backward", None)) is None else {
                 # offline fits: the share of frames whose pose the backward pass gave
                 "backward_frame_fraction": float(bk.double().mean())}),
+            **({} if (rl := getattr(track, "relabelled", None)) is None else {
+                # the share of frames reported in the other labelling than the filter's
+                # (continuous_labelling), and of sequences with any
+                "relabelled_frame_fraction": float(rl.double().mean()),
+                "relabelled_sequence_fraction": float(rl.any(1).double().mean())}),
             "finite": bool(torch.isfinite(track.mean).all())}
 
 

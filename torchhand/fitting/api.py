@@ -49,6 +49,9 @@ class FitOutput:
     # narrow from base to tip, read up to each frame (PipelineConfig.adapt_finger_taper)
     backward: Tensor | None = None  # (B, T) bool offline silhouette fits: the frames whose
     # pose the backward pass gave (PipelineConfig.offline)
+    relabelled: Tensor | None = None  # (B, T) bool silhouette fits of a mirror-symmetric hand:
+    # the frames reported in the other labelling of its fingers than the filter's, so that one
+    # labelling runs through the sequence (PipelineConfig.continuous_labelling)
     resampled: Tensor | None = None  # (B,) silhouette fits: each sequence's masks' resampling
     # factor (large hands; PipelineConfig.resample_beyond)
     coarse_grid_scale: Tensor | None = None  # (B,) silhouette fits: the coarse grid's scale
@@ -67,7 +70,8 @@ class FitOutput:
         out = {"mean": self.mean[i, :T], "std": self.std[i, :T], "keypoints": self.keypoints[i, :T],
                "hypotheses": self.hypotheses[i, :T], "flags": self.flags[i, :T]}
         out = {k: v.cpu().numpy() for k, v in out.items()}
-        for k in ("cov", "finger_scale", "finger_width_ratio", "finger_taper", "backward"):
+        for k in ("cov", "finger_scale", "finger_width_ratio", "finger_taper", "backward",
+                  "relabelled"):
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)[i, :T].cpu().numpy()
         for k in ("resampled", "coarse_grid_scale", "focal_px"):  # one number per sequence
@@ -227,5 +231,6 @@ def _fit_masks(m: HandModel, masks: Tensor, cfg: FitConfig, progress, lengths=No
     out.finger_width_ratio = tr.finger_width_ratio.to(dtype)
     out.finger_taper = tr.finger_taper.to(dtype)
     out.backward = tr.backward
+    out.relabelled = tr.relabelled
     out.resampled, out.coarse_grid_scale = tr.resampled, tr.coarse_grid_scale
     return out

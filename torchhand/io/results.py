@@ -25,6 +25,10 @@ Result arrays per sequence (``T`` frames, ``n`` parameters, ``K`` keypoints)::
                                 (0: the model file's; adapt_finger_taper)
     backward (T,) bool          offline silhouette fits (silhouettes.offline): the frames
                                 whose pose the backward pass gave (torchhand.offline)
+    relabelled (T,) bool        silhouette fits of a mirror-symmetric hand (two_finger): the
+                                frames reported in the other labelling of the fingers than
+                                the filter's, so one labelling runs through the sequence
+                                (silhouettes.continuous_labelling; torchhand.labelling)
     resampled (), coarse_grid_scale ()
                                 silhouette fits: the factor the masks were resampled by (large
                                 hands; estimates are in the input's pixels), the coarse grid's

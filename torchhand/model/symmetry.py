@@ -59,6 +59,24 @@ class MirrorSymmetry:
         out[..., self.q] = quat_mul(quat_mul(qz, q), qx)
         return out
 
+    def signed_permutation(self, n: int) -> tuple[Tensor, Tensor]:
+        """``(perm, sign)`` (n,) each with ``apply(x) == x[..., perm] * sign``: the relabelling
+        is a signed permutation of the state, its quaternion block included (products with
+        R_z(π) on the left and R_x(π) on the right permute a quaternion's entries up to
+        sign), so a covariance maps by :meth:`apply_cov` exactly."""
+        A = self.apply(torch.eye(n, dtype=torch.float64)).T  # column j: the image of e_j
+        perm = A.abs().argmax(1)
+        sign = A.gather(1, perm[:, None])[:, 0]
+        if not torch.equal(A.abs().sum(1), torch.ones(n, dtype=torch.float64)):
+            raise AssertionError("MirrorSymmetry: the relabelling is not a signed permutation")
+        return perm, sign
+
+    def apply_cov(self, cov: Tensor) -> Tensor:
+        """cov (..., n, n) of x -> that of x' = apply(x)."""
+        perm, sign = self.signed_permutation(cov.shape[-1])
+        perm, sign = perm.to(cov.device), sign.to(cov)
+        return cov[..., perm, :][..., :, perm] * sign[:, None] * sign
+
 
 def _canonical_rows(A: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> set[tuple]:
     """Two-sided constraint rows as a set, a row and its negation being one row."""

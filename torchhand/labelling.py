@@ -1,0 +1,77 @@
+"""One labelling of the fingers over a whole track.
+
+A mirror-symmetric hand seen through a weak-perspective camera shows the same silhouette in two
+labellings of its fingers (:mod:`torchhand.model.symmetry`): ``x`` and ``x' = sym(x)``, the
+pose reflected in depth, the fingers and their shapes swapped. The filter may follow either,
+and its most probable hypothesis may pass from one to the other between frames (a mirror
+hypothesis wins by a hair, a track settles in its first frames). Nothing in the images
+can say which labelling is right, so that is a choice of how to report, and reporting each frame
+in the labelling nearest the frame before keeps a finger the same finger, with the same link
+lengths, from the first frame to the last::
+
+    change_t = d(sym(x_t), x_{t-1}) < d(x_t, x_{t-1})        t >= 1
+    flip_t   = change_1 xor ... xor change_t                  (flip_0 = False)
+
+(``d`` is invariant under applying ``sym`` to both, so choosing frame by frame against the frame
+reported before is this running xor; it looks at frames <= t only, as a live track must.) A
+frame with ``flip_t`` is reported as ``sym`` of the filter's: mean, candidates, σ and
+covariance alike (a signed permutation, so exactly).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from .core.angles import wrap_angle
+from .model.layout import ParameterLayout
+from .model.symmetry import MirrorSymmetry
+
+if TYPE_CHECKING:
+    from .track import SilhouetteTrack
+
+__all__ = ["labelling_changes", "relabel"]
+
+
+def _pose_distance(a: Tensor, b: Tensor, layout: ParameterLayout) -> Tensor:
+    """(..., n) states -> (...) squared distance of their orientations (the rotation angle
+    between them, |q|'s scale left out) and joint angles (rad²)."""
+    dj = wrap_angle(a[..., layout.theta] - b[..., layout.theta]).pow(2).sum(-1)
+    qa = torch.nn.functional.normalize(a[..., layout.q], dim=-1)
+    qb = torch.nn.functional.normalize(b[..., layout.q], dim=-1)
+    dq = 2 * torch.acos((qa * qb).sum(-1).abs().clamp(max=1.0))
+    return dj + dq * dq
+
+
+def labelling_changes(mean: Tensor, sym: MirrorSymmetry, layout: ParameterLayout) -> Tensor:
+    """(B, T) bool: the frames to report in the other labelling than the filter's, so that each
+    frame is in the labelling nearest the frame reported before it (module docstring), from
+    ``mean`` (B, T, n) the filter's estimates. Frame 0 keeps the filter's."""
+    prev, cur = mean[:, :-1], mean[:, 1:]
+    change = _pose_distance(sym.apply(cur), prev, layout) < _pose_distance(cur, prev, layout)
+    flips = torch.cumsum(change.long(), 1) % 2 == 1
+    return torch.cat([flips.new_zeros(mean.shape[0], 1), flips], 1)
+
+
+def relabel(track: "SilhouetteTrack", flips: Tensor, sym: MirrorSymmetry) -> "SilhouetteTrack":
+    """``track`` with the frames ``flips`` (B, T) reported in the other labelling: its mean,
+    std, filter_std, candidates and cov mapped by ``sym`` there, ``relabelled`` toggled."""
+    out = {}
+    sel = lambda v: flips.view(*flips.shape, *([1] * (v.dim() - 2)))  # noqa: E731
+    for name in ("mean", "candidates"):
+        v = getattr(track, name)
+        out[name] = torch.where(sel(v), sym.apply(v), v)
+    perm = sym.signed_permutation(track.mean.shape[-1])[0]
+    perm = perm.to(track.mean.device)
+    for name in ("std", "filter_std"):  # a signed permutation: σ is permuted
+        v = getattr(track, name)
+        if v is not None:
+            out[name] = torch.where(sel(v), v[..., perm], v)
+    if track.cov is not None:
+        out["cov"] = torch.where(sel(track.cov), sym.apply_cov(track.cov), track.cov)
+    was = track.relabelled if track.relabelled is not None else torch.zeros_like(flips)
+    out["relabelled"] = was ^ flips
+    return dataclasses.replace(track, **out)
