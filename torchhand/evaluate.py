@@ -7,6 +7,14 @@ Per sequence, matched by name; angles compared modulo 2π, in degrees:
                               personalised shape), and its median over parameters
     shape_coverage_2sigma     fraction of shape parameters within ±2σ at the last frame
     keypoint_err_px           mean distance of the fitted keypoints to the noise-free ones
+
+The truth's parameters are compared; a result's parameters that the truth lacks (the palm's
+corner cut ``rc`` that the silhouette pipeline estimates) are listed in ``not_in_truth``. A
+silhouette fit of a mirror-symmetric hand (``two_finger``: :mod:`torchhand.model.symmetry`)
+cannot tell which finger is which, so it is scored, as the silhouette experiment scores it,
+against the labelling of its truth that its joint angles are nearer to over the frames from
+``skip_frames`` on (``mirror_labelled``); keypoint fits have labelled fingers and are scored
+as labelled.
 """
 
 from __future__ import annotations
@@ -15,33 +23,73 @@ import math
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from .io.results import load_result, read_summary
+from .model.hand import load_model
+from .model.symmetry import mirror_symmetry
 
 __all__ = ["evaluate"]
+
+
+def _mirror(model_name: str):
+    """``(sym, keypoint_perm)`` of a mirror-symmetric model (None: none, or not loadable):
+    the relabelling of its states and where each keypoint's partner is."""
+    try:
+        model = load_model(model_name)
+    except Exception:  # a model file moved since the fit: score as labelled
+        return None
+    sym = mirror_symmetry(model)
+    if sym is None:
+        return None
+    names = list(model.kinematics.keypoint_names)
+    perm = np.arange(len(names))
+    for f, h in enumerate(sym.fingers):  # finger f's keypoints are drawn where h's were
+        for a, b in zip(model.spec.fingers[f].keypoints, model.spec.fingers[h].keypoints):
+            perm[names.index(a)] = names.index(b)
+    return sym, perm
+
+
+def _joint_errors(mean: np.ndarray, x: np.ndarray, th: np.ndarray) -> np.ndarray:
+    return np.remainder(mean[:, th] - x[:, th] + math.pi, 2 * math.pi) - math.pi
 
 
 def _sequence_metrics(res: dict, truth: dict, skip: int) -> dict:
     names = [str(v) for v in res["names"]]
     tnames = [str(v) for v in truth["truth_names"]]
-    if names != tnames:
-        raise ValueError("parameter names differ between the result and the truth (another "
-                         "model?)")
+    if not set(tnames) <= set(names):
+        raise ValueError(f"parameter names differ between the result and the truth (another "
+                         f"model?): the truth's {sorted(set(tnames) - set(names))} are not in "
+                         f"the result")
+    cols = np.array([names.index(n) for n in tnames])  # the result's columns, truth's order
     T = min(len(res["mean"]), len(truth["truth_mean"]))
-    mean, std, x = res["mean"][:T], res["std"][:T], truth["truth_mean"][:T]
-    th = np.array([n.startswith("theta") for n in names])
-    sh = res["is_shape"].astype(bool)
-    e = np.remainder(mean[:, th] - x[:, th] + math.pi, 2 * math.pi) - math.pi
+    mean, std, x = res["mean"][:T, cols], res["std"][:T, cols], truth["truth_mean"][:T]
+    th = np.array([n.startswith("theta") for n in tnames])
+    sh = res["is_shape"].astype(bool)[cols]
     first = min(skip, T - 1)
+    e = _joint_errors(mean, x, th)
+    kp = truth.get("truth_keypoints")
+    kp = None if kp is None else kp[:T]
+    mirrored = False
+    mirror = _mirror(str(res["model"])) if "resampled" in res else None  # silhouette fits
+    if mirror is not None:
+        sym, perm = mirror
+        xm = sym.apply(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))).numpy()
+        em = _joint_errors(mean, xm, th)
+        if np.mean(em[first:] ** 2) < np.mean(e[first:] ** 2):
+            mirrored, x, e = True, xm, em
+            kp = None if kp is None else kp[:, perm]  # finger f drawn where its partner was
     es = np.abs(mean[-1, sh] - x[-1, sh])
     out = {"frames": T,
            "joint_rmse_deg": float(np.degrees(np.sqrt(np.mean(e[first:] ** 2)))),
            "joint_err_deg": np.degrees(np.abs(e[first:])).ravel(),
-           "shape_abs_err_px": {n: float(v) for n, v in zip(np.array(names)[sh], es)},
+           "shape_abs_err_px": {n: float(v) for n, v in zip(np.array(tnames)[sh], es)},
            "shape_abs_err_median_px": float(np.median(es)),
-           "shape_coverage_2sigma": float(np.mean(es <= 2 * std[-1, sh]))}
-    if "truth_keypoints" in truth:
-        d = np.linalg.norm(res["keypoints"][:T] - truth["truth_keypoints"][:T], axis=-1)
+           "shape_coverage_2sigma": float(np.mean(es <= 2 * std[-1, sh])),
+           "mirror_labelled": mirrored,
+           "not_in_truth": [n for n in names if n not in tnames]}
+    if kp is not None:
+        d = np.linalg.norm(res["keypoints"][:T] - kp, axis=-1)
         out["keypoint_err_px"] = float(np.nanmean(d))
     return out
 
@@ -88,6 +136,8 @@ def evaluate(results: str | Path, truth: str | Path, skip_frames: int = 19) -> d
            "shape_abs_err_median_px": float(np.median(shape_err)),
            "shape_coverage_2sigma": float(np.mean([m["shape_coverage_2sigma"]
                                                    for m in per.values()])),
+           "mirror_labelled_fraction": float(np.mean([m["mirror_labelled"]
+                                                       for m in per.values()])),
            "per_sequence": per}
     errors = {"joint error (deg)": jerr, "|shape error| (px)": shape_err,
               "joint RMSE per sequence (deg)": np.array([m["joint_rmse_deg"]

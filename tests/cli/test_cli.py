@@ -122,6 +122,14 @@ def test_masks_from_png_folder_and_video(tmp_path, capsys):
     s = json.loads((tmp_path / "fit_both" / "summary.json").read_text())
     assert s["sequences"]["seq"]["status"] == "done" and "use: masks" in (
         tmp_path / "fit_both" / "config.yaml").read_text()
+    # a mask fit against its truth: the corner cut it estimates is named, not compared, and
+    # the labelling it is scored in is reported
+    rc, so, se = _run(capsys, "eval", str(tmp_path / "fit_both"), "--truth", str(both),
+                      "--json", str(tmp_path / "m.json"))
+    assert rc == 0, se
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["sequences"] == 1 and m["per_sequence"]["seq"]["not_in_truth"] == ["rc"]
+    assert isinstance(m["per_sequence"]["seq"]["mirror_labelled"], bool)
     rc, so, se = _run(capsys, "plot", str(out), "--sequence", "clip_png", "--out",
                       str(tmp_path / "clip.mp4"), "--quiet")
     assert rc == 0, se

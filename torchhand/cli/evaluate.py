@@ -46,5 +46,8 @@ def run(args: argparse.Namespace) -> int:
             f"shape 2-sigma coverage {res['shape_coverage_2sigma']:.2f}")
     if "keypoint_err_median_px" in res:
         line += f", keypoint error median {res['keypoint_err_median_px']:.2f} px"
+    if res["mirror_labelled_fraction"] > 0:  # silhouette fits of a mirror-symmetric hand
+        line += (f"; {res['mirror_labelled_fraction']:.2f} of the sequences scored in the "
+                 f"other labelling of the fingers (a silhouette cannot tell them apart)")
     print(line)
     return 0
