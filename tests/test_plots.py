@@ -189,3 +189,31 @@ def test_each_parameter_panel_names_its_unit():
     assert _unit("theta13") == ("deg", pytest.approx(180 / np.pi))
     assert _unit("r13")[0] == "px" and _unit("rw")[0] == "px"
     assert _unit("rc") == ("fraction", 1.0)  # the palm's corner cut is no length
+
+
+def test_a_mask_fit_is_drawn_against_the_truth_in_the_labelling_it_is_scored_in(
+        fake, tmp_path, monkeypatch, model):
+    """A silhouette fit of two_finger in the other labelling of its fingers: the panels'
+    truth is the mirrored one (as ``torchhand eval`` scores it), and the title says so."""
+    import torch
+
+    import torchhand.plots as P
+    from torchhand.model.symmetry import mirror_symmetry
+    result, truth = fake
+    sym = mirror_symmetry(model)
+    x = torch.from_numpy(truth["truth_mean"])
+    mirrored = dict(result, mean=sym.apply(x).numpy(), resampled=np.array(1.0),
+                    keypoints=model.keypoints_2d(sym.apply(x)).numpy())
+    rp = tmp_path / "seq_0001.npz"
+    np.savez(rp, **mirrored)
+    seen = {}
+    monkeypatch.setattr(P, "plot_parameters",
+                        lambda res, out, truth=None, title="": seen.update(truth=truth,
+                                                                          title=title))
+    P.plot_sequence(rp, tmp_path / "seq.png", truth=truth)
+    np.testing.assert_allclose(seen["truth"]["truth_mean"], sym.apply(x).numpy(), atol=1e-12)
+    assert "other labelling" in seen["title"]
+    np.savez(rp, **dict(result, resampled=np.array(1.0)))  # in the labelling drawn
+    P.plot_sequence(rp, tmp_path / "seq.png", truth=truth)
+    assert seen["truth"]["truth_mean"] is truth["truth_mean"]
+    assert "other labelling" not in seen["title"]

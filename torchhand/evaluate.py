@@ -20,6 +20,7 @@ as labelled.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ from .io.results import load_result, read_summary
 from .model.hand import load_model
 from .model.symmetry import mirror_symmetry
 
-__all__ = ["evaluate"]
+__all__ = ["evaluate", "scored_truth"]
 
 
 def _mirror(model_name: str):
@@ -54,31 +55,53 @@ def _joint_errors(mean: np.ndarray, x: np.ndarray, th: np.ndarray) -> np.ndarray
     return np.remainder(mean[:, th] - x[:, th] + math.pi, 2 * math.pi) - math.pi
 
 
-def _sequence_metrics(res: dict, truth: dict, skip: int) -> dict:
+def _columns(res: Mapping, truth: Mapping) -> tuple[list[str], list[str], np.ndarray]:
+    """The result's and the truth's names, and the result's columns in the truth's order."""
     names = [str(v) for v in res["names"]]
     tnames = [str(v) for v in truth["truth_names"]]
     if not set(tnames) <= set(names):
         raise ValueError(f"parameter names differ between the result and the truth (another "
                          f"model?): the truth's {sorted(set(tnames) - set(names))} are not in "
                          f"the result")
-    cols = np.array([names.index(n) for n in tnames])  # the result's columns, truth's order
+    return names, tnames, np.array([names.index(n) for n in tnames])
+
+
+def scored_truth(res: Mapping, truth: Mapping, skip: int = 19) -> tuple[dict, bool]:
+    """The truth (``truth_mean``, ``truth_names``, ``truth_keypoints`` where given) in the
+    labelling a result is scored in, and whether that is the other one: a silhouette fit
+    (it has ``resampled``) of a mirror-symmetric model is scored against the labelling of
+    its truth that its joint angles are nearer to from frame ``skip`` on (module docstring);
+    anything else as labelled."""
+    names, tnames, cols = _columns(res, truth)
+    out = dict(truth)
+    mirror = _mirror(str(res["model"])) if "resampled" in res and "model" in res else None
+    if mirror is None:
+        return out, False
+    sym, perm = mirror
+    T = min(len(res["mean"]), len(truth["truth_mean"]))
+    x = np.asarray(truth["truth_mean"], dtype=np.float64)
+    xm = sym.apply(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+    th = np.array([n.startswith("theta") for n in tnames])
+    first = min(skip, T - 1)
+    mean = res["mean"][:T, cols]
+    e, em = (_joint_errors(mean, v[:T], th)[first:] for v in (x, xm))
+    if not np.mean(em ** 2) < np.mean(e ** 2):
+        return out, False
+    out["truth_mean"] = xm
+    if "truth_keypoints" in truth:  # finger f is drawn where its partner was
+        out["truth_keypoints"] = np.asarray(truth["truth_keypoints"])[:, perm]
+    return out, True
+
+
+def _sequence_metrics(res: dict, truth: dict, skip: int) -> dict:
+    truth, mirrored = scored_truth(res, truth, skip)
+    names, tnames, cols = _columns(res, truth)
     T = min(len(res["mean"]), len(truth["truth_mean"]))
     mean, std, x = res["mean"][:T, cols], res["std"][:T, cols], truth["truth_mean"][:T]
     th = np.array([n.startswith("theta") for n in tnames])
     sh = res["is_shape"].astype(bool)[cols]
     first = min(skip, T - 1)
     e = _joint_errors(mean, x, th)
-    kp = truth.get("truth_keypoints")
-    kp = None if kp is None else kp[:T]
-    mirrored = False
-    mirror = _mirror(str(res["model"])) if "resampled" in res else None  # silhouette fits
-    if mirror is not None:
-        sym, perm = mirror
-        xm = sym.apply(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))).numpy()
-        em = _joint_errors(mean, xm, th)
-        if np.mean(em[first:] ** 2) < np.mean(e[first:] ** 2):
-            mirrored, x, e = True, xm, em
-            kp = None if kp is None else kp[:, perm]  # finger f drawn where its partner was
     es = np.abs(mean[-1, sh] - x[-1, sh])
     out = {"frames": T,
            "joint_rmse_deg": float(np.degrees(np.sqrt(np.mean(e[first:] ** 2)))),
@@ -88,8 +111,8 @@ def _sequence_metrics(res: dict, truth: dict, skip: int) -> dict:
            "shape_coverage_2sigma": float(np.mean(es <= 2 * std[-1, sh])),
            "mirror_labelled": mirrored,
            "not_in_truth": [n for n in names if n not in tnames]}
-    if kp is not None:
-        d = np.linalg.norm(res["keypoints"][:T] - kp, axis=-1)
+    if "truth_keypoints" in truth:
+        d = np.linalg.norm(res["keypoints"][:T] - truth["truth_keypoints"][:T], axis=-1)
         out["keypoint_err_px"] = float(np.nanmean(d))
     return out
 

@@ -404,10 +404,18 @@ def plot_sequence(result_path: Path, out: Path, *, masks: np.ndarray | None = No
                              f"{model.name!r}'s {list(model.keypoint_names)}")
     if masks is None and truth is not None and "masks" in truth:
         masks = truth["masks"]
+    title = f"{result_path.stem} ({model.name})"
+    if truth is not None and "truth_mean" in truth and "names" in result:
+        from .evaluate import scored_truth  # the labelling torchhand eval scores it in
+        try:
+            truth, mirrored = scored_truth(result, truth)
+        except ValueError:  # another model's truth: drawn where the names match, as labelled
+            mirrored = False
+        if mirrored:
+            title += ", truth in the other labelling of the fingers"
     tk = None if truth is None else truth.get("truth_keypoints")
 
     params = out.with_name(f"{out.stem}_params.png")
-    title = f"{result_path.stem} ({model.name})"
     plot_parameters(result, params, truth=truth, title=title)
     frames = overlay_frames(masks, result["keypoints"], skeleton_edges(model),
                             truth_keypoints=tk)
