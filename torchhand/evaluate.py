@@ -19,6 +19,7 @@ as labelled.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -33,9 +34,11 @@ from .model.symmetry import mirror_symmetry
 __all__ = ["evaluate", "scored_truth"]
 
 
+@functools.lru_cache(maxsize=16)
 def _mirror(model_name: str):
     """``(sym, keypoint_perm)`` of a mirror-symmetric model (None: none, or not loadable):
-    the relabelling of its states and where each keypoint's partner is."""
+    the relabelling of its states and where each keypoint's partner is (once per model: a
+    data set's sequences share it)."""
     try:
         model = load_model(model_name)
     except Exception:  # a model file moved since the fit: score as labelled
