@@ -12,8 +12,10 @@ lengths, from the first frame to the last::
     change_t = d(sym(x_t), x_{t-1}) < d(x_t, x_{t-1})        t >= 1
     flip_t   = change_1 xor ... xor change_t                  (flip_0 = False)
 
-(``d`` is invariant under applying ``sym`` to both, so choosing frame by frame against the frame
-reported before is this running xor; it looks at frames <= t only, as a live track must.) A
+(``d``, the distance of the joint angles and the palm's rotation, and of the link lengths where
+the pose is its own mirror, is invariant under applying ``sym`` to both, so choosing frame by
+frame against the frame reported before is this running xor; it looks at frames <= t only, as
+a live track must.) A
 frame with ``flip_t`` is reported as ``sym`` of the filter's: mean, candidates, σ and
 covariance alike (a signed permutation, so exactly).
 """
@@ -36,14 +38,23 @@ if TYPE_CHECKING:
 __all__ = ["labelling_changes", "relabel"]
 
 
-def _pose_distance(a: Tensor, b: Tensor, layout: ParameterLayout) -> Tensor:
+SHAPE_UNIT_PX = 10.0
+"""px of a shape entry that count as much as a radian of a joint or of the palm's rotation
+(:func:`_distance`): a mirror's pose is many radians away, so the shape decides only where
+the pose is (nearly) its own mirror, and there it keeps each finger's link lengths."""
+
+
+def _distance(a: Tensor, b: Tensor, layout: ParameterLayout) -> Tensor:
     """(..., n) states -> (...) squared distance of their orientations (the rotation angle
-    between them, |q|'s scale left out) and joint angles (rad²)."""
+    between them, |q|'s scale left out) and joint angles (rad²), and of their shapes in units
+    of :data:`SHAPE_UNIT_PX` (two fingers of different lengths swap their lengths in the
+    mirror even where the pose is its own mirror: the palm edge-on, the fingers alike)."""
     dj = wrap_angle(a[..., layout.theta] - b[..., layout.theta]).pow(2).sum(-1)
     qa = torch.nn.functional.normalize(a[..., layout.q], dim=-1)
     qb = torch.nn.functional.normalize(b[..., layout.q], dim=-1)
     dq = 2 * torch.acos((qa * qb).sum(-1).abs().clamp(max=1.0))
-    return dj + dq * dq
+    ds = ((a[..., layout.shape] - b[..., layout.shape]) / SHAPE_UNIT_PX).pow(2).sum(-1)
+    return dj + dq * dq + ds
 
 
 def labelling_changes(mean: Tensor, sym: MirrorSymmetry, layout: ParameterLayout) -> Tensor:
@@ -51,7 +62,7 @@ def labelling_changes(mean: Tensor, sym: MirrorSymmetry, layout: ParameterLayout
     frame is in the labelling nearest the frame reported before it (module docstring), from
     ``mean`` (B, T, n) the filter's estimates. Frame 0 keeps the filter's."""
     prev, cur = mean[:, :-1], mean[:, 1:]
-    change = _pose_distance(sym.apply(cur), prev, layout) < _pose_distance(cur, prev, layout)
+    change = _distance(sym.apply(cur), prev, layout) < _distance(cur, prev, layout)
     flips = torch.cumsum(change.long(), 1) % 2 == 1
     return torch.cat([flips.new_zeros(mean.shape[0], 1), flips], 1)
 

@@ -145,3 +145,34 @@ def test_no_relabelling_without_the_symmetry(model):
     assert SilhouetteTracker(model, _small())._relabelling is not None
     with pytest.raises(ValueError, match="PipelineConfig.continuous_labelling"):
         PipelineConfig(continuous_labelling=1)
+
+
+def test_where_the_pose_is_its_own_mirror_the_link_lengths_decide(model):
+    """A pose that is its own mirror (the palm turned so that the reflection maps it onto
+    itself, both fingers bent alike, no abduction) shows nothing to choose a labelling by,
+    but two fingers of different lengths swap their lengths in the mirror: a filter passing
+    between the two labellings there is reported with each finger's lengths kept."""
+    sym = mirror_symmetry(model)
+    L = model.layout
+    T = 12
+    x = torch.zeros(1, T, L.n, dtype=F64)
+    x[..., L.t] = torch.tensor([160.0, 200.0], dtype=F64)
+    x[..., L.q] = torch.tensor([1.0, 0.0, 1.0, 0.0], dtype=F64) * 0.6  # q0 = q2, q1 = -q3
+    bend = torch.linspace(0.1, 0.6, T, dtype=F64)
+    for f in model.spec.fingers:
+        for j in f.joints[1:]:  # flexions alike on both fingers; abductions 0
+            x[0, :, L.index(j.name)] = bend
+    r = model.rough_shape().clone()
+    r[L.index("r13") - L.shape.start] += 4.0  # finger 1's tip link 4 px longer than finger 2's
+    x[..., L.shape] = r
+    pose = slice(L.t.start, L.theta.stop)
+    assert torch.allclose(sym.apply(x)[..., pose], x[..., pose], atol=1e-12)  # its own mirror
+    assert not torch.equal(sym.apply(x)[..., L.shape], x[..., L.shape])
+    given = torch.zeros(1, T, dtype=torch.bool)
+    given[0, [3, 4, 8]] = True
+    g = torch.Generator().manual_seed(5)
+    shown = relabel(_track(x, g), given, sym)
+    flips = labelling_changes(shown.mean, sym, L)
+    assert torch.equal(flips, given)
+    out = relabel(shown, flips, sym)
+    assert torch.equal(out.mean[..., L.shape], x[..., L.shape])
