@@ -625,16 +625,16 @@ class SilhouetteTracker:
         self.outline = OutlineSamples(model)
         self.proposals = (FingerProposals(model, config.proposal_configs, seed=config.seed)
                           if config.proposal_configs else None)
-        self.symmetry = mirror_symmetry(model) if config.track_keep_mirror else None
+        sym = mirror_symmetry(model)  # None: a hand without two labellings of one silhouette
+        self.symmetry = sym if config.track_keep_mirror else None
         # the labelling a track is reported in: only a weak-perspective (or orthographic)
         # camera shows both labellings as one silhouette
-        self._relabelling = (mirror_symmetry(model) if config.continuous_labelling
+        self._relabelling = (sym if config.continuous_labelling
                              and not model.camera.is_perspective else None)
         # the pose entries a candidate's silhouette tests (t, q, joint angles), and the
         # labellings the candidates' spread is taken in
         self._fit_pose = slice(model.layout.t.start, model.layout.theta.stop)
-        self._labels = None if not config.candidate_spread else (
-            self.symmetry if self.symmetry is not None else mirror_symmetry(model))
+        self._labels = sym if config.candidate_spread else None
         self._workers: FeatureWorkers | None = None
         self._sd_workspace: Tensor | None = None  # the signed-distance maps' buffer
 
