@@ -29,7 +29,7 @@ from pathlib import Path
 
 import torch
 
-from torchhand.experiments.silhouettes import (COVERAGE_K, SilhouetteExperiment,
+from torchhand.experiments.silhouettes import (COVERAGE_K, RECALL_DEG, SilhouetteExperiment,
                                                run_silhouette_experiment)
 from torchhand.io.config import with_overrides
 from torchhand.plots import plot_calibration
@@ -152,7 +152,9 @@ def main(argv=None) -> int:
                   f"{m['r13_coverage_2sigma_filter']:.2f}), joint RMSE as labelled "
                   f"{m['joint_rmse_deg_labelled']:.3g} ({m['mirror_labelled_fraction']:.2f} "
                   "of the sequences tracked in the mirror labelling), candidate recall in "
-                  f"either labelling {m['candidate_recall_either_labelling']:.3g}, palm "
+                  f"either labelling {m['candidate_recall_either_labelling']:.3g} (within "
+                  + "/".join(f"{d:g}" for d in RECALL_DEG) + "°: "
+                  + "/".join(f"{v:.3f}" for v in m["candidate_recall_by_deg"]) + "), palm "
                   f"orientation error (median) {m['palm_orientation_err_median_deg']:.3g}°"
                   + ("" if "palm_corner_last_frame_median" not in m else
                      f", the palm's corner cut at the last frame (median) "

@@ -34,6 +34,11 @@ def test_experiment_reports_both_coverages_per_user():
         assert curve[COVERAGE_K.index(2.0)] == m["joint_coverage_2sigma"]
         assert m["joint_coverage_by_k_filter"][COVERAGE_K.index(2.0)] == \
             m["joint_coverage_2sigma_filter"]
+    from torchhand.experiments.silhouettes import RECALL_DEG
+    for m in res["two_finger"].values():  # the recall curve: rising, through the 10° one
+        curve = m["candidate_recall_by_deg"]
+        assert len(curve) == len(RECALL_DEG) and curve == sorted(curve)
+        assert curve[RECALL_DEG.index(10.0)] == m["candidate_recall"]
 
 
 def test_a_tracks_sequences_are_sliced_in_every_field():

@@ -125,3 +125,11 @@ def test_metrics_score_each_sequence_against_its_nearer_labelling(two):
     est3 = est.clone()
     est3[..., two.layout.theta] += math.radians(11.0)
     assert _metrics(_track(est3, x), x, two)["candidate_recall_either_labelling"] == 0.0
+    # the recall curve: a candidate 11° off on every joint is a miss at 10°, a hit at 15°
+    from torchhand.experiments.silhouettes import RECALL_DEG
+    curve = _metrics(_track(est3, x), x, two)["candidate_recall_by_deg"]
+    assert [d for d, v in zip(RECALL_DEG, curve) if v == 1.0] == [15.0, 20.0]
+    assert [d for d, v in zip(RECALL_DEG, curve) if v == 0.0] == [5.0, 10.0]
+    est7 = est.clone()
+    est7[..., two.layout.theta] += math.radians(7.0)
+    assert _metrics(_track(est7, x), x, two)["candidate_recall_by_deg"] == [0.0, 1.0, 1.0, 1.0]

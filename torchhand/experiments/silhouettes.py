@@ -33,7 +33,9 @@ Metrics per model and user (frames are 1-based in the names, as in the paper):
                                labelling); ``candidate_recall_either_labelling`` where a
                                candidate may match either labelling of the frame's truth
                                (they give the same silhouette, so the coarse stage cannot
-                               tell them apart);
+                               tell them apart); ``candidate_recall_by_deg`` the
+                               same within each of :data:`RECALL_DEG` (a miss by 12° is a
+                               pose the model's shape fits as well, one by 40° a lost track);
     ``palm_orientation_err_median_deg``  median over seeds and frames 20..T of the palm's
                                rotation error, its image scale left out (in the sequence's
                                labelling): how far a hand the model's box does not fit was
@@ -68,7 +70,7 @@ from ..synth.rotation import axis_angle_to_quat, quat_mul
 from ..track import PipelineConfig, SilhouetteTracker
 from .paper import USERS
 
-__all__ = ["COVERAGE_K", "SilhouetteExperiment", "experiment_motion",
+__all__ = ["COVERAGE_K", "RECALL_DEG", "SilhouetteExperiment", "experiment_motion",
            "run_silhouette_experiment", "users_for"]
 
 # the looks the masks may show instead of the model's primitives, and their renderers
@@ -155,6 +157,8 @@ class SilhouetteExperiment:
 
 COVERAGE_K = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 """the multiples of σ of ``joint_coverage_by_k``."""
+RECALL_DEG = (5.0, 10.0, 15.0, 20.0)
+"""the tolerances (deg, every joint) of ``candidate_recall_by_deg``."""
 
 
 def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = None) -> dict:
@@ -191,7 +195,9 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
     curve, curve_own = coverage(track.std), coverage(own)
     at2 = COVERAGE_K.index(2.0)
     cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
-    within = cand.abs().amax(-1).amin(-1) <= math.radians(recall_deg)  # (B, T)
+    nearest = cand.abs().amax(-1).amin(-1)  # (B, T) the nearest candidate's worst joint
+    within = nearest <= math.radians(recall_deg)
+    by_deg = [float((nearest <= math.radians(d)).double().mean()) for d in RECALL_DEG]
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
     within_either = torch.minimum(cand.abs().amax(-1), cand_o.abs().amax(-1)).amin(-1) \
         <= math.radians(recall_deg)
@@ -215,6 +221,8 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
             "joint_coverage_by_k_filter": curve_own,
             "candidate_recall": float(within.double().mean()),
             "candidate_recall_either_labelling": float(within_either.double().mean()),
+            # within d degrees on every joint for d in RECALL_DEG: are the misses near ones
+            "candidate_recall_by_deg": by_deg,
             "fingers_seen_per_frame": float(track.fingers_seen.double().mean()),
             "observed_rows_per_frame": float(track.observed_rows.double().mean()),
             # the palm's corner cut the tracker estimated (its state rc, column ``corner``)
