@@ -195,11 +195,12 @@ def _metrics(track, x, model, recall_deg: float = 10.0, corner: int | None = Non
     curve, curve_own = coverage(track.std), coverage(own)
     at2 = COVERAGE_K.index(2.0)
     cand = wrap_angle(track.candidates[..., L.theta] - x[:, :, None, L.theta])
-    nearest = cand.abs().amax(-1).amin(-1)  # (B, T) the nearest candidate's worst joint
+    worst = cand.abs().amax(-1)  # (B, T, K) each candidate's worst joint
+    nearest = worst.amin(-1)  # (B, T)
     within = nearest <= math.radians(recall_deg)
     by_deg = [float((nearest <= math.radians(d)).double().mean()) for d in RECALL_DEG]
     cand_o = wrap_angle(track.candidates[..., L.theta] - x_other[:, :, None, L.theta])
-    within_either = torch.minimum(cand.abs().amax(-1), cand_o.abs().amax(-1)).amin(-1) \
+    within_either = torch.minimum(worst, cand_o.abs().amax(-1)).amin(-1) \
         <= math.radians(recall_deg)
     # the palm's rotation error, the scale |q|² left out, frames 20..T: for unit quaternions
     # of one sign, 4 atan2(|a - b|, |a + b|) (acos of their dot loses small angles in float32)
