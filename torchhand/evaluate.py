@@ -36,22 +36,14 @@ __all__ = ["evaluate", "scored_truth"]
 
 @functools.lru_cache(maxsize=16)
 def _mirror(model_name: str):
-    """``(sym, keypoint_perm)`` of a mirror-symmetric model (None: none, or not loadable):
-    the relabelling of its states and where each keypoint's partner is (once per model: a
-    data set's sequences share it)."""
+    """The relabelling of a mirror-symmetric model's states and keypoints
+    (:class:`~torchhand.model.symmetry.MirrorSymmetry`; None: none, or not loadable), once
+    per model: a data set's sequences share it."""
     try:
         model = load_model(model_name)
     except Exception:  # a model file moved since the fit: score as labelled
         return None
-    sym = mirror_symmetry(model)
-    if sym is None:
-        return None
-    names = list(model.kinematics.keypoint_names)
-    perm = np.arange(len(names))
-    for f, h in enumerate(sym.fingers):  # finger f's keypoints are drawn where h's were
-        for a, b in zip(model.spec.fingers[f].keypoints, model.spec.fingers[h].keypoints):
-            perm[names.index(a)] = names.index(b)
-    return sym, perm
+    return mirror_symmetry(model)
 
 
 def _joint_errors(mean: np.ndarray, x: np.ndarray, th: np.ndarray) -> np.ndarray:
@@ -77,10 +69,9 @@ def scored_truth(res: Mapping, truth: Mapping, skip: int = 19) -> tuple[dict, bo
     anything else as labelled."""
     names, tnames, cols = _columns(res, truth)
     out = dict(truth)
-    mirror = _mirror(str(res["model"])) if "resampled" in res and "model" in res else None
-    if mirror is None:
+    sym = _mirror(str(res["model"])) if "resampled" in res and "model" in res else None
+    if sym is None:
         return out, False
-    sym, perm = mirror
     T = min(len(res["mean"]), len(truth["truth_mean"]))
     x = np.asarray(truth["truth_mean"], dtype=np.float64)
     xm = sym.apply(torch.from_numpy(np.ascontiguousarray(x))).numpy()
@@ -92,7 +83,7 @@ def scored_truth(res: Mapping, truth: Mapping, skip: int = 19) -> tuple[dict, bo
         return out, False
     out["truth_mean"] = xm
     if "truth_keypoints" in truth:  # finger f is drawn where its partner was
-        out["truth_keypoints"] = np.asarray(truth["truth_keypoints"])[:, perm]
+        out["truth_keypoints"] = np.asarray(truth["truth_keypoints"])[:, sym.keypoints.numpy()]
     return out, True
 
 

@@ -72,15 +72,14 @@ def relabel(track: "SilhouetteTrack", flips: Tensor, sym: MirrorSymmetry) -> "Si
     std, filter_std, candidates and cov mapped by ``sym`` there, ``relabelled`` toggled."""
     out = {}
     sel = lambda v: flips.view(*flips.shape, *([1] * (v.dim() - 2)))  # noqa: E731
-    for name in ("mean", "candidates"):
-        v = getattr(track, name)
-        out[name] = torch.where(sel(v), sym.apply(v), v)
-    perm = sym.signed_permutation(track.mean.shape[-1])[0]
+    perm, sign = sym.signed_permutation(track.mean.shape[-1])  # sym.apply, exactly
     perm = perm.to(track.mean.device)
-    for name in ("std", "filter_std"):  # a signed permutation: σ is permuted
+    for name, signed in (("mean", True), ("candidates", True), ("std", False),
+                         ("filter_std", False)):  # σ is permuted, not signed
         v = getattr(track, name)
         if v is not None:
-            out[name] = torch.where(sel(v), v[..., perm], v)
+            mapped = v[..., perm] * sign.to(v) if signed else v[..., perm]
+            out[name] = torch.where(sel(v), mapped, v)
     if track.cov is not None:
         out["cov"] = torch.where(sel(track.cov), sym.apply_cov(track.cov), track.cov)
     was = track.relabelled if track.relabelled is not None else torch.zeros_like(flips)

@@ -43,12 +43,16 @@ class MirrorSymmetry:
         index: (n,) state index each entry of ``x'`` is taken from (t, q: themselves).
         sign: (n,) sign applied after the gather (-1 for mirrored abduction angles and their
             velocities).
+        keypoints: (Kp,) the keypoint each keypoint of ``x'`` is drawn where ``x``'s was:
+            a finger's its partner's (the wrist itself), so ``kp[:, keypoints]`` is a
+            keypoint array in the other labelling.
     """
 
     fingers: tuple[int, ...]
     index: Tensor
     sign: Tensor
     q: slice
+    keypoints: Tensor
 
     def apply(self, x: Tensor) -> Tensor:
         """x (..., n) -> x' (..., n): the other labelling of the same silhouette."""
@@ -154,16 +158,18 @@ def mirror_symmetry(model, checks: int = 16, tol: float = 1e-9) -> MirrorSymmetr
             return None
         s = 1.0 if err[0] <= err[1] else -1.0
         sign[b] = sign[dth0 + b - th0] = s
-    sym = MirrorSymmetry(tuple(partner), index, sign, L.q)
+    kp = torch.arange(len(names))
+    for f in range(F):
+        kp[kp_of[f]] = torch.tensor(kp_of[partner[f]])
+    sym = MirrorSymmetry(tuple(partner), index, sign, L.q, kp)
 
     # whole-hand check at random states inside the joint limits
     x = x0.expand(checks, -1).clone()
     x[:, L.theta] = lo + (hi - lo) * torch.rand(checks, len(lo), generator=g, dtype=dt)
     x[:, L.shape] = r * (0.9 + 0.2 * torch.rand(checks, len(r), generator=g, dtype=dt))
-    perm = [0] + [k for f in range(F) for k in kp_of[partner[f]]]
     own = [0] + [k for f in range(F) for k in kp_of[f]]
     p = model.keypoints_3d(x)[:, own] * S
-    p2 = model.keypoints_3d(sym.apply(x))[:, perm]
+    p2 = model.keypoints_3d(sym.apply(x))[:, kp[own]]
     if float((p - p2).abs().max()) > tol * float(r.abs().max()):
         return None
     cs = model.constraints
